@@ -1,0 +1,261 @@
+"""The rigid robot: Pinocchio dynamics of a URDF, in motor coordinates θ.
+
+Pinocchio works in relative joint coordinates q. For the belt-driven wafer handler the motors
+set absolute link angles, q = T θ with T = [[1, 0], [−1, 1]], so
+
+    M(θ) = Tᵀ M_q(Tθ) T + diag(J_rotor),   h(θ, θ̇) = Tᵀ h_q(Tθ, Tθ̇),   g(θ) = Tᵀ g_q(Tθ).
+
+Rotor inertias are added here, never as Pinocchio armature (which would act on relative q2).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pinocchio as pin
+
+from ddrobot.errors import InputError
+from ddrobot.kinematics import RadialArm
+from ddrobot.payload import Payload, replace_link_inertia
+from ddrobot.urdf_io import find_link, link_inertial, parse_urdf, read_urdf_text
+
+TABLE_I_ROTOR_INERTIA = (1.34e-3, 1.74e-3)  # kg m², motor 1 and motor 2 rotor + hub
+
+COEFFICIENT_NAMES = (
+    "M11", "M12", "M21", "M22", "D111", "D122", "D112", "D211", "D222", "D212",
+)  # fmt: skip
+
+Drive = Literal["absolute", "relative"]
+
+
+def _absolute_map(n: int) -> np.ndarray:
+    """T with q = T θ: q_1 = θ_1, q_i = θ_i − θ_{i−1} (each motor sets an absolute angle)."""
+    return np.eye(n) - np.eye(n, k=-1)
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything needed to rebuild a RobotModel in another process (plain data, picklable)."""
+
+    urdf_xml: str
+    urdf_path: str
+    payload: Payload | None
+    rotor_inertia: tuple[float, ...]
+    drive: Drive
+    tool_frame: str
+    mass_scale: float
+    package_dirs: tuple[str, ...]
+
+
+class RobotModel:
+    """Rigid-body dynamics and kinematics of a fixed-base URDF robot in motor coordinates.
+
+    Build with :meth:`from_urdf`. The Pinocchio model is treated as immutable; a private
+    ``pin.Data`` is scratch space only. Angles in rad, torques in N m, inertias in kg m².
+    """
+
+    def __init__(self, spec: ModelSpec) -> None:
+        self.spec = spec
+        root = parse_urdf(spec.urdf_xml, spec.urdf_path)
+        try:
+            model = pin.buildModelFromXML(spec.urdf_xml, mimic=True)
+        except (RuntimeError, ValueError) as exc:
+            raise InputError(f"{spec.urdf_path}: Pinocchio cannot load it ({exc})") from None
+        if model.nq != model.nv:
+            raise InputError(f"{spec.urdf_path}: joints with nq != nv are not supported")
+        if not model.existFrame(spec.tool_frame):
+            raise InputError(f"tool_frame: the URDF has no frame {spec.tool_frame!r}")
+        self.nq = model.nq
+        if spec.mass_scale != 1.0 or spec.payload is not None:
+            tool_link = find_link(root, spec.tool_frame)
+            original = link_inertial(tool_link)
+            replace_link_inertia(model, spec.tool_frame, original, None)
+            for j in range(1, model.njoints):
+                body = model.inertias[j]
+                model.inertias[j] = pin.Inertia(
+                    spec.mass_scale * body.mass, body.lever, spec.mass_scale * body.inertia
+                )
+            carried = spec.payload.as_inertial() if spec.payload is not None else original
+            replace_link_inertia(model, spec.tool_frame, None, carried)
+        self.pin_model = model
+        self._data = model.createData()
+        self._tool_id = model.getFrameId(spec.tool_frame)
+        if len(spec.rotor_inertia) != self.nq:
+            raise InputError(
+                f"robot.rotor_inertia: {list(spec.rotor_inertia)} has {len(spec.rotor_inertia)} "
+                f"values; the robot has {self.nq} motors"
+            )
+        if any(j < 0 or not np.isfinite(j) for j in spec.rotor_inertia):
+            raise InputError(f"robot.rotor_inertia: {list(spec.rotor_inertia)} must be ≥ 0 kg m²")
+        self.rotor_inertia = np.array(spec.rotor_inertia, dtype=float)
+        self.T = _absolute_map(self.nq) if spec.drive == "absolute" else np.eye(self.nq)
+        self._rotor = np.diag(self.rotor_inertia)
+        self._zero = np.zeros(self.nq)
+        self._arm = self._radial_arm() if spec.drive == "absolute" and self.nq == 2 else None
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def from_urdf(
+        cls,
+        path: str | os.PathLike[str] | None = None,
+        *,
+        payload: Payload | None = None,
+        rotor_inertia: tuple[float, ...] | list[float] | None = None,
+        drive: Drive | None = None,
+        tool_frame: str | None = None,
+        mass_scale: float = 1.0,
+        package_dirs: tuple[str, ...] | list[str] = (),
+    ) -> RobotModel:
+        """Load a fixed-base URDF of revolute (and mimic) joints.
+
+        Parameters
+        ----------
+        path : path, optional
+            URDF file; default the bundled wafer handler.
+        payload : Payload, optional
+            Replaces the inertial of the tool link (default: the URDF's own).
+        rotor_inertia : sequence of float, optional
+            Rotor inertia per motor, kg m², added in motor coordinates. Default: Table I for a
+            belt-driven two-motor arm (the wafer handler and its payload variants), else zeros.
+        drive : {"absolute", "relative"}, optional
+            "absolute": each motor sets an absolute link angle (belt drive, θ = cumulative q);
+            "relative": motor angles are Pinocchio's joint angles. Default: "absolute" for a URDF
+            with a mimic joint (the belt-coupled wafer handler), else "relative".
+        tool_frame : str, optional
+            Frame whose position is the wafer; default "wafer" if present, else the last frame.
+        mass_scale : float
+            Factor on every link mass and inertia except the payload's (a deliberately wrong
+            controller model uses e.g. 0.85).
+        package_dirs : sequence of str
+            Accepted for API symmetry with Pinocchio; meshes are not needed for dynamics.
+        """
+        xml, p = read_urdf_text(path)
+        root = parse_urdf(xml, str(p))
+        has_mimic = any(j.find("mimic") is not None for j in root.iter("joint"))
+        if drive is None:
+            drive = "absolute" if has_mimic else "relative"
+        if drive not in ("absolute", "relative"):
+            raise InputError(f"drive: {drive!r} is not allowed; use 'absolute' or 'relative'")
+        if tool_frame is None:
+            names = [link.get("name") for link in root.iter("link")]
+            tool_frame = "wafer" if "wafer" in names else str(names[-1])
+        if not (np.isfinite(mass_scale) and mass_scale > 0):
+            raise InputError(f"mass_scale: {mass_scale!r} is not allowed; it must be > 0")
+        if rotor_inertia is None:
+            n_motors = sum(
+                1
+                for j in root.iter("joint")
+                if j.get("type") == "revolute" and j.find("mimic") is None
+            )
+            wafer_handler = drive == "absolute" and n_motors == len(TABLE_I_ROTOR_INERTIA)
+            rotor_inertia = TABLE_I_ROTOR_INERTIA if wafer_handler else (0.0,) * n_motors
+        spec = ModelSpec(
+            urdf_xml=xml,
+            urdf_path=str(p),
+            payload=payload,
+            rotor_inertia=tuple(float(j) for j in rotor_inertia),
+            drive=drive,
+            tool_frame=tool_frame,
+            mass_scale=float(mass_scale),
+            package_dirs=tuple(str(d) for d in package_dirs),
+        )
+        return cls(spec)
+
+    def _radial_arm(self) -> RadialArm:
+        model = self.pin_model
+        lengths = [float(np.linalg.norm(model.jointPlacements[j].translation[:2])) for j in (2, 3)]
+        tool = model.frames[self._tool_id]
+        l3 = float(np.linalg.norm(tool.placement.translation[:2]))
+        return RadialArm(lengths[0], lengths[1], l3)
+
+    # ----------------------------------------------------------------- dynamics
+    def _q(self, theta: np.ndarray) -> np.ndarray:
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (self.nq,):
+            raise InputError(f"theta: shape {theta.shape} is not allowed; need ({self.nq},)")
+        return self.T @ theta
+
+    def mass_matrix(self, theta: np.ndarray) -> np.ndarray:
+        """Inertia matrix M(θ) in motor coordinates, kg m², rotors included (symmetric)."""
+        mq = pin.crba(self.pin_model, self._data, self._q(theta))
+        mq = np.triu(mq) + np.triu(mq, 1).T
+        return self.T.T @ mq @ self.T + self._rotor
+
+    def bias(self, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
+        """Coriolis and centripetal torques h(θ, θ̇), N m, without gravity."""
+        q = self._q(theta)
+        v = self.T @ np.asarray(dtheta, dtype=float)
+        nle = pin.nonLinearEffects(self.pin_model, self._data, q, v)
+        g = pin.computeGeneralizedGravity(self.pin_model, self._data, q)
+        return self.T.T @ (nle - g)
+
+    def gravity(self, theta: np.ndarray) -> np.ndarray:
+        """Gravity torques g(θ), N m (zero for the horizontal wafer handler)."""
+        return self.T.T @ pin.computeGeneralizedGravity(self.pin_model, self._data, self._q(theta))
+
+    def inverse_dynamics(
+        self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray
+    ) -> np.ndarray:
+        """Motor torques τ = M θ̈ + h + g, N m."""
+        return self.mass_matrix(theta) @ ddtheta + self.bias(theta, dtheta) + self.gravity(theta)
+
+    def forward_dynamics(self, theta: np.ndarray, dtheta: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Motor accelerations θ̈ = M⁻¹(τ − h − g), rad/s² (ABA refuses mimic joints)."""
+        rhs = np.asarray(tau, dtype=float) - self.bias(theta, dtheta) - self.gravity(theta)
+        return np.linalg.solve(self.mass_matrix(theta), rhs)
+
+    def coefficients(self, theta: np.ndarray) -> dict[str, float]:
+        """The ten terms of the paper's eqs. (8)–(9) at θ (kg m²).
+
+        h_i = D_i11 θ̇1² + D_i22 θ̇2² + D_i12 θ̇1 θ̇2, so D_ijj = Γ_ijj and D_i12 = 2Γ_i12 with Γ the
+        Christoffel symbols of M(θ); three bias evaluations at unit velocities give them exactly.
+        """
+        if self.nq != 2:
+            raise InputError(f"coefficients: defined for two motors, the robot has {self.nq}")
+        m = self.mass_matrix(theta)
+        d11 = self.bias(theta, np.array([1.0, 0.0]))
+        d22 = self.bias(theta, np.array([0.0, 1.0]))
+        d12 = self.bias(theta, np.array([1.0, 1.0])) - d11 - d22
+        values = (m[0, 0], m[0, 1], m[1, 0], m[1, 1], d11[0], d22[0], d12[0], d11[1], d22[1], d12[1])
+        return {k: float(v) for k, v in zip(COEFFICIENT_NAMES, values, strict=True)}
+
+    def total_mass(self) -> float:
+        """Mass of all moving bodies, kg."""
+        return float(sum(self.pin_model.inertias[j].mass for j in range(1, self.pin_model.njoints)))
+
+    # ----------------------------------------------------------------- kinematics
+    def tool_position(self, theta: np.ndarray) -> np.ndarray:
+        """Position (x, y, z) of the tool frame in the base frame, m."""
+        pin.framesForwardKinematics(self.pin_model, self._data, self._q(theta))
+        return self._data.oMf[self._tool_id].translation.copy()
+
+    def wafer_position(self, theta: np.ndarray) -> np.ndarray:
+        """Wafer centre (x, y) in the base frame, m."""
+        return self.tool_position(theta)[:2]
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """d(wafer x, y)/dθ, m/rad, shape (2, nq)."""
+        jq = pin.computeFrameJacobian(
+            self.pin_model, self._data, self._q(theta), self._tool_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        return jq[:2] @ self.T
+
+    @property
+    def arm(self) -> RadialArm:
+        """Radial-arm geometry (only for the belt-driven two-motor arm)."""
+        if self._arm is None:
+            raise InputError("robot: radial kinematics need the belt-driven two-motor arm")
+        return self._arm
+
+    def radial_position(self, theta: np.ndarray) -> tuple[float, float]:
+        """Radial position r (m) and direction (rad, unwrapped) of the wafer."""
+        self._q(theta)
+        r, direction = self.arm.radial(np.asarray(theta, dtype=float))
+        return float(r), float(direction)
+
+    def inverse_kinematics(self, r: float, direction: float = 0.0) -> np.ndarray:
+        """Motor angles θ (rad) on the robot's branch for radial position r (m) and direction (rad)."""
+        return self.arm.inverse(float(r), float(direction))

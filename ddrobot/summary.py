@@ -1,0 +1,77 @@
+"""A robot's dynamic summary at one configuration (``ddrobot info``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ddrobot.model import COEFFICIENT_NAMES, RobotModel
+from ddrobot.urdf_io import find_link, link_inertial, parse_urdf
+
+DEFAULT_RADIUS = 0.45  # m, mid-stroke of the paper's 0.2 → 0.7 m move
+
+
+def default_theta(model: RobotModel) -> np.ndarray:
+    """θ at r = 0.45 m, direction 0 for the radial arm; zeros for other robots (rad)."""
+    if model.spec.drive == "absolute" and model.nq == 2:
+        return model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+    return np.zeros(model.nq)
+
+
+def payload_of(model: RobotModel) -> dict[str, float]:
+    """Mass (kg) and vertical CG inertia (kg m²) carried by the tool link."""
+    if model.spec.payload is not None:
+        return {"mass": float(model.spec.payload.mass), "inertia": float(model.spec.payload.tensor[2, 2])}
+    root = parse_urdf(model.spec.urdf_xml, model.spec.urdf_path)
+    inertial = link_inertial(find_link(root, model.spec.tool_frame))
+    if inertial is None:
+        return {"mass": 0.0, "inertia": 0.0}
+    tensor = inertial.rotation @ inertial.tensor @ inertial.rotation.T
+    return {"mass": inertial.mass, "inertia": float(tensor[2, 2])}
+
+
+def model_summary(model: RobotModel, theta: np.ndarray | None = None) -> dict[str, Any]:
+    """Plain-data summary: mass matrix, eq. (8)–(9) coefficients, wafer position, payload."""
+    theta = default_theta(model) if theta is None else np.asarray(theta, dtype=float)
+    radial = model._arm is not None
+    r, direction = model.radial_position(theta) if radial else (None, None)
+    return {
+        "urdf": model.spec.urdf_path,
+        "nq": model.nq,
+        "drive": model.spec.drive,
+        "theta": theta.tolist(),
+        "mass_matrix": model.mass_matrix(theta).tolist(),
+        "coefficients": model.coefficients(theta) if model.nq == 2 else None,
+        "wafer_position": model.wafer_position(theta).tolist(),
+        "radial_position": r,
+        "direction": direction,
+        "total_mass": model.total_mass(),
+        "payload": payload_of(model),
+        "rotor_inertia": model.rotor_inertia.tolist(),
+    }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """Human-readable text of :func:`model_summary`."""
+    m = np.array(s["mass_matrix"])
+    lines = [
+        f"robot        {s['urdf']}",
+        f"motors       {s['nq']} ({s['drive']} drive), rotor inertia {s['rotor_inertia']} kg m²",
+        f"moving mass  {s['total_mass']:.4f} kg; payload {s['payload']['mass']:.4g} kg, "
+        f"{s['payload']['inertia']:.4g} kg m²",
+        f"theta        {np.array2string(np.array(s['theta']), precision=4)} rad",
+        f"wafer        x, y = {s['wafer_position'][0]:.4f}, {s['wafer_position'][1]:.4f} m",
+    ]
+    if s["radial_position"] is not None:
+        lines.append(f"radial       r = {s['radial_position']:.4f} m, direction {s['direction']:.4f} rad")
+    lines.append("mass matrix M(θ) [kg m²]")
+    lines += ["  " + "  ".join(f"{v: .6e}" for v in row) for row in m]
+    if s["coefficients"] is not None:
+        lines.append("eqs. (8)-(9) coefficients [kg m²]")
+        c = s["coefficients"]
+        lines += [
+            "  " + "  ".join(f"{k:>4} {c[k]: .6e}" for k in COEFFICIENT_NAMES[i : i + 4])
+            for i in range(0, len(COEFFICIENT_NAMES), 4)
+        ]
+    return "\n".join(lines)

@@ -1,0 +1,150 @@
+"""Reading, checking and rewriting URDF files.
+
+Pinocchio loads inertias it should reject and yourdfpy writes files urdfdom half-reads, so every
+URDF passes through here: parsed with the standard library, checked, and (for payload studies)
+rewritten through yourdfpy with the repairs DESIGN.md §2 lists.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ddrobot.errors import InputError
+from ddrobot.inertia import validate_inertia
+
+BUNDLED_URDF = Path(__file__).resolve().parent.parent / "urdf" / "ddr_vacuum_robot.urdf"
+
+SUPPORTED_JOINTS = ("revolute", "fixed")
+
+
+@dataclass(frozen=True)
+class LinkInertial:
+    """A link's inertial element: mass (kg), CG position (m) and CG tensor (kg m²) in the link frame."""
+
+    mass: float
+    com: np.ndarray
+    rotation: np.ndarray
+    tensor: np.ndarray
+
+
+def _floats(text: str | None, n: int, where: str) -> np.ndarray:
+    if text is None:
+        return np.zeros(n)
+    try:
+        values = np.array([float(v) for v in text.split()])
+    except ValueError:
+        raise InputError(f"{where}: {text!r} is not {n} numbers") from None
+    if values.shape != (n,):
+        raise InputError(f"{where}: {text!r} is not {n} numbers")
+    return values
+
+
+def _attr_float(elem: ET.Element, key: str, where: str, default: float | None = None) -> float:
+    text = elem.get(key)
+    if text is None:
+        if default is None:
+            raise InputError(f"{where}: missing attribute {key!r}")
+        return default
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{where}: {key}={text!r} is not a number") from None
+
+
+def read_urdf_text(path: str | os.PathLike[str] | None) -> tuple[str, Path]:
+    """Read a URDF file (default: the bundled robot); a missing file is an InputError."""
+    p = Path(path).resolve() if path is not None else BUNDLED_URDF
+    if not p.is_file():
+        raise InputError(f"urdf: file {str(p)!r} does not exist")
+    return p.read_text(), p
+
+
+def parse_urdf(xml: str, source: str = "urdf") -> ET.Element:
+    """Parse URDF text and check joint types and inertias; returns the XML root."""
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise InputError(f"{source}: malformed XML ({exc})") from None
+    if root.tag != "robot":
+        raise InputError(f"{source}: root element is <{root.tag}>, a URDF needs <robot>")
+    for joint in root.iter("joint"):
+        if joint.find("parent") is None:  # <joint> inside <transmission> has no parent
+            continue
+        jtype = joint.get("type")
+        if jtype not in SUPPORTED_JOINTS:
+            raise InputError(
+                f"{source}: joint {joint.get('name')!r} has type {jtype!r}; supported: "
+                f"{', '.join(SUPPORTED_JOINTS)} (mimic allowed)"
+            )
+    for link in root.iter("link"):
+        inertial = link_inertial(link, source)
+        if inertial is not None:
+            validate_inertia(f"{source}: link {link.get('name')!r}", inertial.mass, inertial.tensor)
+    return root
+
+
+def link_inertial(link: ET.Element, source: str = "urdf") -> LinkInertial | None:
+    """The inertial of a ``<link>`` element, or None when it has none."""
+    elem = link.find("inertial")
+    if elem is None:
+        return None
+    where = f"{source}: link {link.get('name')!r}"
+    mass_elem = elem.find("mass")
+    mass = 0.0 if mass_elem is None else _attr_float(mass_elem, "value", f"{where} <mass>")
+    tensor = np.zeros((3, 3))
+    i_elem = elem.find("inertia")
+    if i_elem is not None:
+        names = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+        ixx, ixy, ixz, iyy, iyz, izz = (
+            _attr_float(i_elem, k, f"{where} <inertia>", 0.0) for k in names
+        )
+        tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    origin = elem.find("origin")
+    xyz = _floats(origin.get("xyz") if origin is not None else None, 3, f"{where} origin xyz")
+    rpy = _floats(origin.get("rpy") if origin is not None else None, 3, f"{where} origin rpy")
+    rotation = Rotation.from_euler("xyz", rpy).as_matrix()
+    return LinkInertial(mass=mass, com=xyz, rotation=rotation, tensor=tensor)
+
+
+def find_link(root: ET.Element, name: str) -> ET.Element:
+    """The ``<link>`` element called ``name``."""
+    for link in root.iter("link"):
+        if link.get("name") == name:
+            return link
+    names = [link.get("name") for link in root.iter("link")]
+    raise InputError(f"urdf: no link named {name!r}; links: {', '.join(map(str, names))}")
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    dst = Path(path)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, dst)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return dst
+
+
+def restore_mimic(written: str, original: ET.Element) -> str:
+    """Put back the ``<mimic>`` elements that yourdfpy 0.0.60 drops when writing."""
+    root = ET.fromstring(written)
+    mimics = {
+        j.get("name"): j.find("mimic") for j in original.iter("joint") if j.find("mimic") is not None
+    }
+    for joint in root.iter("joint"):
+        mimic = mimics.get(joint.get("name"))
+        if mimic is not None and joint.find("mimic") is None:
+            joint.append(ET.Element("mimic", dict(mimic.attrib)))
+    return ET.tostring(root, encoding="unicode")

@@ -52,6 +52,53 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _summary_lines(metrics: dict) -> str:
+    def motors(values: list[float] | None, scale: float = 1.0, unit: str = "") -> str:
+        return "n/a" if values is None else ", ".join(f"{scale * v:.4g}" for v in values) + unit
+
+    def opt(value: float | None, scale: float, unit: str) -> str:
+        return "never" if value is None else f"{scale * value:.4g} {unit}"
+
+    lines = [
+        f"feedback            {metrics['feedback']}"
+        + (f"  DIVERGED at {metrics['diverged_at_s']:.4f} s" if metrics["diverged"] else ""),
+        f"tracking error RMS  {motors(metrics['tracking_error_rms'], 1e3, ' mrad')}  (motor 1, 2)",
+        f"tracking error peak {motors(metrics['tracking_error_peak'], 1e3, ' mrad')}",
+        f"wafer error peak    {metrics['wafer_error_peak_m'] * 1e3:.4g} mm",
+        f"settling (0.1 mm)   {opt(metrics['settling_time_s'], 1e3, 'ms after the move')}",
+        f"move and settle     {opt(metrics['move_and_settle_time_s'], 1.0, 's (±50 µm)')}",
+        f"peak twist          {motors(metrics['peak_twist_rad'], 1e3, ' mrad')}",
+        f"peak / RMS torque   {motors(metrics['peak_torque'])} / {motors(metrics['rms_torque'])} N m",
+        f"wafer acceleration  {metrics['peak_wafer_acceleration']:.3g} m/s² peak"
+        f" (slip above {metrics['wafer_acceleration_limit']:.3g}: {'SLIPS' if metrics['wafer_slip'] else 'ok'})",
+        "velocity error RMS  "
+        + "; ".join(f"{k} {motors(v, 1.0)}" for k, v in metrics["velocity_error_rms"].items())
+        + " rad/s",
+        f"wall time           {metrics['wall_time_s']:.2f} s for {metrics['sim_time_s']:.2f} s simulated"
+        f" ({metrics['real_time_factor']:.2f}× real time)",
+    ]
+    return "\n".join(lines)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from ddrobot import scenario as sc
+    from ddrobot.results import write_result
+    from ddrobot.simulation import simulate
+
+    overrides = list(args.set or [])
+    if args.feedback is not None:
+        overrides.append(f"controller.feedback={json.dumps(args.feedback)}")
+    scenario = sc.load(args.scenario, overrides)
+    result = simulate(scenario, progress=not args.json and sys.stderr.isatty())
+    folder = write_result(args.out, result.metrics, result.timeseries, scenario)
+    if args.json:
+        print(json.dumps({"schema": "ddrobot.result/1", **result.metrics}, indent=2))
+    else:
+        print(_summary_lines(result.metrics))
+        print(f"result              {folder}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     parser = _Parser(prog="ddrobot", description=__doc__)
@@ -64,6 +111,16 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--theta", type=_floats("--theta", 2), metavar="T1,T2", help="motor angles, rad")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(func=_cmd_info)
+
+    simulate = sub.add_parser("simulate", help="run one scenario and write a result folder")
+    simulate.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's radial move)")
+    simulate.add_argument("--feedback", help="velocity feedback: raw, conventional, observer, "
+                          "model-correction, notch")
+    simulate.add_argument("--set", action="append", metavar="KEY=VALUE",
+                          help="override a scenario value, e.g. plant.payload.mass=0.5 (repeatable)")
+    simulate.add_argument("--out", required=True, help="result folder")
+    simulate.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    simulate.set_defaults(func=_cmd_simulate)
     return parser
 
 

@@ -77,3 +77,35 @@ class RadialArm:
         dtheta = np.stack([dd + dbeta, dd - dbeta], axis=-1)
         ddtheta = np.stack([ddd + ddbeta, ddd - ddbeta], axis=-1)
         return theta, dtheta, ddtheta
+
+
+def polar_motion(
+    r: np.ndarray, dr: np.ndarray, ddr: np.ndarray, d: np.ndarray, dd: np.ndarray, ddd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cartesian position, velocity and acceleration (N, 2) of a point at radius r along direction d.
+
+    p = r e, ṗ = ṙ e + r ḋ e⊥, p̈ = (r̈ − r ḋ²) e + (2 ṙ ḋ + r d̈) e⊥ with e = (cos d, sin d).
+    Units: m, m/s, m/s² from m, rad and their time derivatives.
+    """
+    e = np.stack([np.cos(d), np.sin(d)], axis=-1)
+    e_perp = np.stack([-np.sin(d), np.cos(d)], axis=-1)
+    col = np.asarray
+    p = col(r)[..., None] * e
+    v = col(dr)[..., None] * e + col(r * dd)[..., None] * e_perp
+    a = col(ddr - r * dd**2)[..., None] * e + col(2 * dr * dd + r * ddd)[..., None] * e_perp
+    return p, v, a
+
+
+def wafer_motion(
+    arm: RadialArm, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wafer position, velocity, acceleration (N, 2; m, m/s, m/s²) from motor angles and rates (N, 2)."""
+    s = arm.l1 + arm.l2
+    beta = 0.5 * (theta[:, 0] - theta[:, 1])
+    dbeta = 0.5 * (dtheta[:, 0] - dtheta[:, 1])
+    ddbeta = 0.5 * (ddtheta[:, 0] - ddtheta[:, 1])
+    r = s * np.cos(beta) + arm.l3
+    dr = -s * np.sin(beta) * dbeta
+    ddr = -s * (np.cos(beta) * dbeta**2 + np.sin(beta) * ddbeta)
+    d, dd, ddd = (0.5 * (x[:, 0] + x[:, 1]) for x in (theta, dtheta, ddtheta))
+    return polar_motion(r, dr, ddr, d, dd, ddd)

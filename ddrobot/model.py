@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -20,7 +21,7 @@ import pinocchio as pin
 from ddrobot.errors import InputError
 from ddrobot.kinematics import RadialArm
 from ddrobot.payload import Payload, replace_link_inertia
-from ddrobot.urdf_io import find_link, link_inertial, parse_urdf, read_urdf_text
+from ddrobot.urdf_io import BUNDLED_URDF, find_link, link_inertial, parse_urdf, read_urdf_text
 
 TABLE_I_ROTOR_INERTIA = (1.34e-3, 1.74e-3)  # kg m², motor 1 and motor 2 rotor + hub
 
@@ -93,7 +94,7 @@ class RobotModel:
         self.rotor_inertia = np.array(spec.rotor_inertia, dtype=float)
         self.T = _absolute_map(self.nq) if spec.drive == "absolute" else np.eye(self.nq)
         self._rotor = np.diag(self.rotor_inertia)
-        self._zero = np.zeros(self.nq)
+        self._lower = np.tril_indices(self.nq, -1)
         self._arm = self._radial_arm() if spec.drive == "absolute" and self.nq == 2 else None
 
     # ----------------------------------------------------------------- construction
@@ -108,6 +109,7 @@ class RobotModel:
         tool_frame: str | None = None,
         mass_scale: float = 1.0,
         package_dirs: tuple[str, ...] | list[str] = (),
+        urdf_xml: str | None = None,
     ) -> RobotModel:
         """Load a fixed-base URDF of revolute (and mimic) joints.
 
@@ -131,8 +133,14 @@ class RobotModel:
             controller model uses e.g. 0.85).
         package_dirs : sequence of str
             Accepted for API symmetry with Pinocchio; meshes are not needed for dynamics.
+        urdf_xml : str, optional
+            The URDF text itself (``path`` then only names it): workers on other machines
+            rebuild models from text, never from a pickled mimic model (DESIGN §2).
         """
-        xml, p = read_urdf_text(path)
+        if urdf_xml is None:
+            xml, p = read_urdf_text(path)
+        else:
+            xml, p = urdf_xml, Path(path) if path is not None else BUNDLED_URDF
         root = parse_urdf(xml, str(p))
         has_mimic = any(j.find("mimic") is not None for j in root.iter("joint"))
         if drive is None:
@@ -172,6 +180,11 @@ class RobotModel:
         return RadialArm(lengths[0], lengths[1], l3)
 
     # ----------------------------------------------------------------- dynamics
+    def _symmetric(self, mq: np.ndarray) -> np.ndarray:
+        """pin.crba fills the upper triangle only: mirror it."""
+        mq[self._lower] = mq.T[self._lower]
+        return mq
+
     def _q(self, theta: np.ndarray) -> np.ndarray:
         theta = np.asarray(theta, dtype=float)
         if theta.shape != (self.nq,):
@@ -180,9 +193,18 @@ class RobotModel:
 
     def mass_matrix(self, theta: np.ndarray) -> np.ndarray:
         """Inertia matrix M(θ) in motor coordinates, kg m², rotors included (symmetric)."""
-        mq = pin.crba(self.pin_model, self._data, self._q(theta))
-        mq = np.triu(mq) + np.triu(mq, 1).T
+        mq = self._symmetric(pin.crba(self.pin_model, self._data, self._q(theta)))
         return self.T.T @ mq @ self.T + self._rotor
+
+    def dynamics(self, theta: np.ndarray, dtheta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """M(θ) (kg m²) and the non-linear torques h(θ, θ̇) + g(θ) (N m), in one pass.
+
+        The plant's right-hand side calls this; no shape checks, for speed.
+        """
+        q = self.T @ theta
+        mq = self._symmetric(pin.crba(self.pin_model, self._data, q))
+        nle = pin.nonLinearEffects(self.pin_model, self._data, q, self.T @ dtheta)
+        return self.T.T @ mq @ self.T + self._rotor, self.T.T @ nle
 
     def bias(self, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
         """Coriolis and centripetal torques h(θ, θ̇), N m, without gravity."""

@@ -1,0 +1,55 @@
+"""scipy integration of the plant over one servo period with the torque held (zero-order hold)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from scipy.integrate import ode, solve_ivp
+
+from ddrobot.errors import InputError
+
+SOLVE_IVP_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+ODE_METHODS = ("ode:dopri5", "ode:dop853", "ode:lsoda", "ode:vode")
+INTEGRATORS = SOLVE_IVP_METHODS + ODE_METHODS
+
+Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
+
+
+class IntegrationError(RuntimeError):
+    """The integrator could not advance (the state is diverging or the problem is too stiff)."""
+
+
+class Stepper:
+    """Advances y over [t, t + dt] with the input u held, by a named scipy integrator.
+
+    ``"RK45"`` etc. go through ``scipy.integrate.solve_ivp``; ``"ode:dopri5"`` etc. through
+    ``scipy.integrate.ode`` (a compiled loop: lower overhead per servo period).
+    """
+
+    def __init__(self, rhs: Rhs, method: str, rtol: float, atol: float) -> None:
+        if method not in INTEGRATORS:
+            raise InputError(f"sim.integrator: {method!r} is not allowed; use one of {', '.join(INTEGRATORS)}")
+        for name, tol in (("sim.rtol", rtol), ("sim.atol", atol)):
+            if not (np.isfinite(tol) and 0 < tol < 1):
+                raise InputError(f"{name}: {tol!r} is not allowed; 0 < tolerance < 1")
+        self.rhs, self.method, self.rtol, self.atol = rhs, method, rtol, atol
+        self._u = np.zeros(0)
+        self._ode = None
+        if method.startswith("ode:"):
+            self._ode = ode(lambda t, y: rhs(t, y, self._u))
+            self._ode.set_integrator(method[4:], rtol=rtol, atol=atol, nsteps=100000)
+
+    def step(self, t: float, y: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """The state at t + dt (s) from y at t with input u held."""
+        if self._ode is not None:
+            self._u = u
+            self._ode.set_initial_value(y, t)
+            y1 = self._ode.integrate(t + dt)
+            if not self._ode.successful():
+                raise IntegrationError(f"{self.method} failed at t = {t:.6f} s")
+            return y1
+        sol = solve_ivp(self.rhs, (t, t + dt), y, method=self.method, rtol=self.rtol, atol=self.atol, args=(u,))
+        if sol.status < 0:
+            raise IntegrationError(f"{self.method} failed at t = {t:.6f} s: {sol.message}")
+        return sol.y[:, -1]

@@ -1,0 +1,231 @@
+"""The plant: the truth the controller does not know (DESIGN.md §3).
+
+A rigid arm (a RobotModel, possibly with parameters the controller's model lacks), optionally
+augmented by a flexible drive per motor, with rotor-side friction and torque ripple, a load-torque
+disturbance on the link side, motor torque limits and an optional first-order current-loop lag.
+
+State vector y (n motors): rigid ``[θ, θ̇]``; flexible ``[θ_rotor, θ_link, θ̇_rotor, θ̇_link]``;
+with a current-loop lag the applied motor torque is appended. Units: rad, rad/s, N m.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ddrobot.errors import InputError
+from ddrobot.flex import FlexibleDrive, free_modes, locked_rotor_modes
+from ddrobot.model import RobotModel
+
+
+def _per_motor(name: str, value: float | list[float], n: int, minimum: float = 0.0) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy() if np.ndim(value) == 0 else (
+        np.asarray(value, dtype=float)
+    )
+    if arr.shape != (n,) or np.any(~np.isfinite(arr)) or np.any(arr < minimum):
+        raise InputError(f"{name}: {np.asarray(value).tolist()} is not allowed; give {n} values ≥ {minimum}")
+    return arr
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Rotor-side friction: Coulomb (N m, smoothed by tanh over ``smoothing`` rad/s) + viscous (N m s/rad)."""
+
+    coulomb: np.ndarray
+    viscous: np.ndarray
+    smoothing: float = 0.05
+
+    def torque(self, velocity: np.ndarray) -> np.ndarray:
+        """Friction torque opposing the rotor velocity (rad/s), N m."""
+        return self.coulomb * np.tanh(velocity / self.smoothing) + self.viscous * velocity
+
+
+@dataclass(frozen=True)
+class Ripple:
+    """Motor torque ripple A·sin(N·θ_rotor): amplitude A (N m), N cycles per revolution."""
+
+    amplitude: np.ndarray
+    cycles_per_rev: float = 36.0
+
+    def torque(self, rotor_angle: np.ndarray) -> np.ndarray:
+        """Ripple torque at the rotor angle (rad), N m."""
+        return self.amplitude * np.sin(self.cycles_per_rev * rotor_angle)
+
+
+@dataclass(frozen=True)
+class LoadDisturbance:
+    """Load torque on the link side (N m): a step at ``start_s`` plus an optional sine."""
+
+    step: np.ndarray
+    start_s: float = 0.0
+    sine_amplitude: np.ndarray | None = None
+    sine_frequency: float = 0.0  # rad/s
+
+    def torque(self, t: float) -> np.ndarray:
+        """Load torque at time t (s), N m."""
+        out = self.step if t >= self.start_s else 0.0 * self.step
+        if self.sine_amplitude is not None and t >= self.start_s:
+            out = out + self.sine_amplitude * np.sin(self.sine_frequency * (t - self.start_s))
+        return out
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Disturbances and drive limits of the plant; each term can be switched off."""
+
+    friction: Friction | None = None
+    ripple: Ripple | None = None
+    load: LoadDisturbance | None = None
+    torque_limit: np.ndarray | None = None  # N m per motor
+    current_lag_s: float = 0.0  # first-order current-loop time constant, s (0 = ideal)
+
+
+@dataclass
+class Plant:
+    """Rigid or flexible arm with disturbances; ``rhs`` is the ODE right-hand side.
+
+    Parameters
+    ----------
+    model : RobotModel
+        The true rigid arm, rotor inertias included.
+    flex : FlexibleDrive or None
+        Spring-damper between each rotor and the link side; None for a rigid drive.
+    params : PlantParams
+        Friction, ripple, load, torque limit, current-loop lag.
+    """
+
+    model: RobotModel
+    flex: FlexibleDrive | None = None
+    params: PlantParams = field(default_factory=PlantParams)
+
+    def __post_init__(self) -> None:
+        n = self.model.nq
+        self.n = n
+        self.link_model = (
+            RobotModel(dataclasses.replace(self.model.spec, rotor_inertia=(0.0,) * n))
+            if self.flex is not None
+            else self.model
+        )
+        self.rotor_inertia = self.model.rotor_inertia
+        if self.flex is not None and np.any(self.rotor_inertia <= 0):
+            raise InputError("plant.flex: a flexible drive needs rotor inertias > 0 (robot.rotor_inertia)")
+        if self.params.current_lag_s < 0:
+            raise InputError(f"plant.current_loop_lag_s: {self.params.current_lag_s} must be ≥ 0")
+        self.n_mech = 4 * n if self.flex is not None else 2 * n
+        self.n_states = self.n_mech + (n if self.params.current_lag_s > 0 else 0)
+
+    # ---------------------------------------------------------------- state access
+    def initial_state(self, theta0: np.ndarray) -> np.ndarray:
+        """At rest at motor angles θ0 (rad), springs relaxed, no torque applied."""
+        y = np.zeros(self.n_states)
+        n = self.n
+        y[:n] = theta0
+        if self.flex is not None:
+            y[n : 2 * n] = theta0
+        return y
+
+    def rotor_angle(self, y: np.ndarray) -> np.ndarray:
+        """Rotor (encoder-side) angle, rad."""
+        return y[..., : self.n]
+
+    def rotor_velocity(self, y: np.ndarray) -> np.ndarray:
+        """Rotor velocity, rad/s."""
+        k = 2 * self.n if self.flex is not None else self.n
+        return y[..., k : k + self.n]
+
+    def link_angle(self, y: np.ndarray) -> np.ndarray:
+        """Link-side angle in motor coordinates, rad (equals the rotor angle when rigid)."""
+        return y[..., self.n : 2 * self.n] if self.flex is not None else y[..., : self.n]
+
+    def link_velocity(self, y: np.ndarray) -> np.ndarray:
+        """Link-side velocity, rad/s."""
+        return y[..., 3 * self.n : 4 * self.n] if self.flex is not None else y[..., self.n : 2 * self.n]
+
+    def applied_torque(self, y: np.ndarray, tau_cmd: np.ndarray) -> np.ndarray:
+        """Motor torque acting on the rotor (after limit and current-loop lag), N m."""
+        if self.params.current_lag_s > 0:
+            return y[self.n_mech :]
+        return self.limit(tau_cmd)
+
+    def limit(self, tau: np.ndarray) -> np.ndarray:
+        """Clip a torque command to the drive's limit, N m."""
+        lim = self.params.torque_limit
+        return tau if lim is None else np.clip(tau, -lim, lim)
+
+    # ---------------------------------------------------------------- dynamics
+    def rhs(self, t: float, y: np.ndarray, tau_cmd: np.ndarray) -> np.ndarray:
+        """dy/dt with the motor torque command ``tau_cmd`` (N m) held over the servo period."""
+        n, p = self.n, self.params
+        theta_r = y[:n]
+        tau = self.applied_torque(y, tau_cmd)
+        if p.ripple is not None:
+            tau = tau + p.ripple.torque(theta_r)
+        load = p.load.torque(t) if p.load is not None else 0.0
+        dy = np.empty_like(y)
+        if self.flex is None:
+            w = y[n : 2 * n]
+            if p.friction is not None:
+                tau = tau - p.friction.torque(w)
+            m, nle = self.model.dynamics(theta_r, w)
+            dy[:n] = w
+            dy[n : 2 * n] = _solve(m, tau + load - nle)
+        else:
+            theta_l, w_r, w_l = y[n : 2 * n], y[2 * n : 3 * n], y[3 * n : 4 * n]
+            spring = self.flex.stiffness * (theta_r - theta_l) + self.flex.damping * (w_r - w_l)
+            if p.friction is not None:
+                tau = tau - p.friction.torque(w_r)
+            m, nle = self.link_model.dynamics(theta_l, w_l)
+            dy[:n] = w_r
+            dy[n : 2 * n] = w_l
+            dy[2 * n : 3 * n] = (tau - spring) / self.rotor_inertia
+            dy[3 * n : 4 * n] = _solve(m, spring + load - nle)
+        if p.current_lag_s > 0:
+            dy[self.n_mech :] = (self.limit(tau_cmd) - y[self.n_mech :]) / p.current_lag_s
+        return dy
+
+    def energy(self, y: np.ndarray) -> float:
+        """Kinetic energy of rotors and links plus spring energy, J."""
+        if self.flex is None:
+            w = self.rotor_velocity(y)
+            return 0.5 * float(w @ self.model.mass_matrix(self.rotor_angle(y)) @ w)
+        w_r, w_l = self.rotor_velocity(y), self.link_velocity(y)
+        twist = self.rotor_angle(y) - self.link_angle(y)
+        link = 0.5 * float(w_l @ self.link_model.mass_matrix(self.link_angle(y)) @ w_l)
+        return link + 0.5 * float(self.rotor_inertia @ w_r**2) + 0.5 * float(self.flex.stiffness @ twist**2)
+
+    def natural_frequencies(self, theta: np.ndarray) -> dict[str, list[float]]:
+        """Linearized natural frequencies (Hz) at rest at θ (rad).
+
+        ``locked_rotor``: link side with the rotors clamped; ``free``: the non-zero modes of the
+        free rotor + link system (the motor-side resonances the encoder sees).
+        """
+        if self.flex is None:
+            return {"locked_rotor": [], "free": []}
+        m = self.link_model.mass_matrix(theta)
+        hz = 1 / (2 * np.pi)
+        return {
+            "locked_rotor": (hz * locked_rotor_modes(m, self.flex.stiffness)).tolist(),
+            "free": (hz * free_modes(self.rotor_inertia, m, self.flex.stiffness)).tolist(),
+        }
+
+    def linearize(self, theta: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+        """State matrix A = ∂rhs/∂y at rest at θ with zero torque (central differences)."""
+        y0 = self.initial_state(theta)
+        a = np.empty((self.n_states, self.n_states))
+        zero = np.zeros(self.n)
+        for j in range(self.n_states):
+            dy = np.zeros(self.n_states)
+            dy[j] = eps
+            a[:, j] = (self.rhs(0.0, y0 + dy, zero) - self.rhs(0.0, y0 - dy, zero)) / (2 * eps)
+        return a
+
+
+def _solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """M⁻¹ b; closed form for 2×2 (np.linalg.solve costs ~5 µs per call)."""
+    if m.shape == (2, 2):
+        a, bb, c, d = m[0, 0], m[0, 1], m[1, 0], m[1, 1]
+        det = a * d - bb * c
+        return np.array([(d * b[0] - bb * b[1]) / det, (a * b[1] - c * b[0]) / det])
+    return np.linalg.solve(m, b)

@@ -1,0 +1,97 @@
+"""Result folders (DESIGN.md §6b): metrics.json, timeseries.parquet, scenario.toml.
+
+Every file is written to a temporary name and renamed; ``metrics.json`` (the file that marks a
+folder as a result) is written last, so an interrupted run never leaves a folder that looks
+complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ddrobot.errors import InputError
+from ddrobot.scenario import to_toml
+
+SCHEMA = "ddrobot.result/1"
+METRICS, TIMESERIES, SCENARIO = "metrics.json", "timeseries.parquet", "scenario.toml"
+
+
+def _atomic(path: Path, write: Callable[[Path], None]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(type(obj))
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Atomic JSON write; NaN is never written (null instead, DESIGN §6b)."""
+    text = json.dumps(data, indent=2, default=_json_default, allow_nan=False)
+    _atomic(path, lambda p: p.write_text(text + "\n"))
+
+
+def write_result(out: str | os.PathLike[str], metrics: dict[str, Any], timeseries: pd.DataFrame,
+                 scenario: dict[str, Any]) -> Path:
+    """Write a result folder; metrics.json last."""
+    folder = Path(out)
+    (folder / METRICS).unlink(missing_ok=True)
+    _atomic(folder / TIMESERIES, lambda p: timeseries.to_parquet(p, index=False))
+    _atomic(folder / SCENARIO, lambda p: p.write_text(to_toml(scenario)))
+    write_json(folder / METRICS, {"schema": SCHEMA, **metrics})
+    return folder
+
+
+def is_result(folder: str | os.PathLike[str]) -> bool:
+    """True when ``folder`` holds a complete result."""
+    p = Path(folder) / METRICS
+    if not p.is_file():
+        return False
+    try:
+        return json.loads(p.read_text()).get("schema") == SCHEMA
+    except (json.JSONDecodeError, AttributeError):
+        return False
+
+
+def read_metrics(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """metrics.json of a result folder (InputError if the folder is not a result)."""
+    if not is_result(folder):
+        raise InputError(f"result: {str(folder)!r} is not a ddrobot result folder (no valid {METRICS})")
+    return json.loads((Path(folder) / METRICS).read_text())
+
+
+def read_timeseries(folder: str | os.PathLike[str]) -> pd.DataFrame:
+    """timeseries.parquet of a result folder."""
+    read_metrics(folder)
+    p = Path(folder) / TIMESERIES
+    if not p.is_file():
+        raise InputError(f"result: {str(folder)!r} has no {TIMESERIES}")
+    return pd.read_parquet(p)
+
+
+def read_scenario(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """The resolved scenario saved with a result."""
+    p = Path(folder) / SCENARIO
+    if not p.is_file():
+        raise InputError(f"result: {str(folder)!r} has no {SCENARIO}")
+    return tomllib.loads(p.read_text())

@@ -1,0 +1,231 @@
+"""Scenarios: one TOML file, overridable by ``--set section.key=value`` (DESIGN.md §6, §6a).
+
+A scenario is plain nested data (dicts, lists, numbers, strings), so it can be saved with every
+result, hashed, copied and sent to a worker. Frequencies are in Hz here (``*_hz``); the Python
+API of the blocks takes rad/s. Per-motor values are lists [motor 1, motor 2]; a single number is
+broadcast to both motors.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from ddrobot.errors import InputError
+from ddrobot.urdf_io import BUNDLED_URDF
+
+EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
+PAPER_SCENARIO = EXPERIMENTS / "paper_radial_move.toml"
+
+FEEDBACK_VARIANTS = ("raw", "conventional", "observer", "model-correction", "notch")
+
+# The defaults are the paper's experiment as DESIGN.md §3a/§6a read it.
+DEFAULTS: dict[str, Any] = {
+    "robot": {
+        "urdf": "",  # "" = the bundled wafer handler
+        "rotor_inertia": [1.34e-3, 1.74e-3],  # kg m², Table I "about axis of rotation"
+    },
+    "plant": {
+        "mass_scale": 1.0,  # the truth: Table I links as they are
+        "payload": {"mass": 0.058, "inertia": 0.29e-3, "offset": 0.0},  # kg, kg m², m
+        "flex": {"enabled": True, "frequency_hz": 22.0, "damping": 0.02, "stiffness": []},
+        "friction": {"coulomb": [0.3, 0.3], "viscous": [0.05, 0.05], "smoothing": 0.05},
+        "ripple": {"amplitude": [0.05, 0.05], "cycles_per_rev": 36.0},
+        "disturbance": {
+            "load_torque": [0.0, 0.0],
+            "start_s": 0.0,
+            "sine_amplitude": [0.0, 0.0],
+            "sine_frequency_hz": 0.0,
+        },
+        "torque_limit": [30.0, 30.0],  # N m per motor, ASSUMED drive peak torque
+        "current_loop_lag_s": 0.0,  # first-order current loop time constant (0 = ideal)
+        "wafer_friction": 0.3,  # μ between wafer and end effector (slip above μ g)
+    },
+    "sensor": {"counts_per_rev": 262144, "noise_counts": 0.5, "seed": 1},
+    "controller": {
+        "rate_hz": 2000.0,
+        "feedback": "model-correction",
+        "delay_samples": 0,
+        "model": {"payload_mass": 0.0, "payload_inertia": 0.0, "mass_scale": 0.85},
+        "pd": {"bandwidth_hz": 8.0, "damping": 1.0},
+        "dob": {"bandwidth_hz": 5.0},
+        "observer": {"bandwidth_hz": 40.0, "damping": 0.7},
+        "filter": {"cutoff_hz": 20.0, "damping": 0.7},
+        "notch": {"center_hz": 22.0, "width_hz": 10.0},
+    },
+    "trajectory": {
+        "kind": "radial",
+        "profile": "minimum-jerk",
+        "duration_s": 1.0,
+        "settle_s": 0.5,
+    },
+    "sim": {
+        "integrator": "ode:dopri5",
+        "rtol": 1e-7,
+        "atol": 1e-9,
+        "max_velocity": 100.0,  # rad/s: a faster rotor means the loop diverged
+        "max_twist": 0.5,  # rad: a larger spring twist means the loop diverged
+    },
+}
+RADIAL_DEFAULTS = {"r_start": 0.2, "r_end": 0.7, "direction": 0.0}
+FREE_FORM = {("trajectory",)}  # tables whose keys the trajectory builder checks
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "a list"
+    return "a table"
+
+
+def _check(default: Any, value: Any, key: str) -> Any:
+    """``value`` converted to the type of ``default``, or an InputError naming ``key``."""
+    if isinstance(default, dict):
+        if not isinstance(value, dict):
+            raise InputError(f"{key}: {value!r} is not allowed; it is a table")
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise InputError(f"{key}: {value!r} is not allowed; true or false")
+        return value
+    if isinstance(default, int | float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise InputError(f"{key}: {value!r} is not allowed; it must be {_kind(default)}")
+        if isinstance(default, int) and not isinstance(default, bool) and int(value) != value:
+            raise InputError(f"{key}: {value!r} is not allowed; it must be a whole number")
+        return type(default)(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise InputError(f"{key}: {value!r} is not allowed; it must be a string")
+        return value
+    if isinstance(default, list):
+        if isinstance(value, int | float) and not isinstance(value, bool) and default:
+            return [float(value)] * len(default)
+        if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
+            raise InputError(f"{key}: {value!r} is not allowed; it must be a list of numbers")
+        if default and len(value) != len(default):
+            raise InputError(f"{key}: {value!r} has {len(value)} values; it needs {len(default)} (one per motor)")
+        return [float(v) for v in value]
+    raise AssertionError(key)
+
+
+def _merge(base: dict[str, Any], update: dict[str, Any], path: tuple[str, ...]) -> None:
+    for k, v in update.items():
+        key = ".".join((*path, k))
+        if path in FREE_FORM:
+            base[k] = v
+            continue
+        if k not in base:
+            allowed = ", ".join(sorted(base))
+            raise InputError(f"{key}: unknown key; allowed in [{'.'.join(path) or 'top level'}]: {allowed}")
+        if isinstance(base[k], dict):
+            _merge(base[k], _check(base[k], v, key), (*path, k))
+        else:
+            base[k] = _check(base[k], v, key)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``section.key=value`` → (key path, value); the value is read as TOML, else as a string."""
+    if "=" not in text:
+        raise InputError(f"--set: {text!r} is not allowed; use section.key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise InputError(f"--set: {text!r} has no valid key; use section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def nest(key: list[str], value: Any) -> dict[str, Any]:
+    """{"a": {"b": value}} for key ["a", "b"]."""
+    out: dict[str, Any] = {key[-1]: value}
+    for part in reversed(key[:-1]):
+        out = {part: out}
+    return out
+
+
+def resolve(
+    data: dict[str, Any] | None = None,
+    overrides: list[str] | dict[str, Any] = (),  # type: ignore[assignment]
+    base_dir: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
+    """Defaults ⊕ ``data`` ⊕ overrides, checked: unknown keys and wrong types are InputErrors.
+
+    ``overrides`` is a list of ``key=value`` strings or a mapping ``{"section.key": value}``.
+    A relative ``robot.urdf`` is resolved against ``base_dir``.
+    """
+    data = copy.deepcopy(data or {})
+    items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides)
+    layers = [data] + [nest(k.split(".") if isinstance(k, str) else k, v) for k, v in items]
+    kind = DEFAULTS["trajectory"]["kind"]
+    for layer in layers:
+        kind = layer.get("trajectory", {}).get("kind", kind) if isinstance(layer.get("trajectory"), dict) else kind
+    scenario = copy.deepcopy(DEFAULTS)
+    if kind == "radial":
+        scenario["trajectory"].update(RADIAL_DEFAULTS)
+    for layer in layers:
+        _merge(scenario, layer, ())
+    urdf = scenario["robot"]["urdf"]
+    if urdf:
+        p = Path(urdf).expanduser()
+        if not p.is_absolute() and base_dir is not None:
+            p = Path(base_dir) / p
+        scenario["robot"]["urdf"] = str(p.resolve())
+    else:
+        scenario["robot"]["urdf"] = str(BUNDLED_URDF)
+    feedback = scenario["controller"]["feedback"]
+    if feedback not in FEEDBACK_VARIANTS:
+        raise InputError(
+            f"controller.feedback: {feedback!r} is not allowed; use one of {', '.join(FEEDBACK_VARIANTS)}"
+        )
+    return scenario
+
+
+def load(
+    path: str | os.PathLike[str] | None = None, overrides: list[str] | dict[str, Any] = ()  # type: ignore[assignment]
+) -> dict[str, Any]:
+    """Read a scenario TOML (default: the paper's experiment) and resolve it."""
+    p = Path(path) if path is not None else PAPER_SCENARIO
+    if not p.is_file():
+        raise InputError(f"scenario: file {str(p)!r} does not exist")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"scenario {str(p)!r}: not valid TOML ({exc})") from None
+    return resolve(data, overrides, base_dir=p.parent)
+
+
+def get(scenario: dict[str, Any], key: str) -> Any:
+    """The value at a dotted key, e.g. ``get(s, "plant.payload.mass")``."""
+    node: Any = scenario
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise InputError(f"{key}: no such scenario key")
+        node = node[part]
+    return node
+
+
+def to_toml(scenario: dict[str, Any]) -> str:
+    """The resolved scenario as TOML text."""
+    return tomli_w.dumps(scenario)
+
+
+def scenario_hash(scenario: dict[str, Any]) -> str:
+    """A short stable id of a resolved scenario (sweep case id)."""
+    text = json.dumps(scenario, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -1,0 +1,56 @@
+"""Motor encoders: quantized rotor angle with optional Gaussian noise (seeded)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ddrobot.errors import InputError
+
+
+@dataclass(frozen=True)
+class Encoder:
+    """An incremental encoder on each rotor.
+
+    Parameters
+    ----------
+    counts_per_rev : int
+        Counts per revolution (0 = ideal, unquantized angle).
+    noise_counts : float
+        Standard deviation of additive Gaussian noise before quantization, counts.
+    seed : int
+        Seed of the noise generator (a run is reproducible).
+    """
+
+    counts_per_rev: int = 2**18
+    noise_counts: float = 0.0
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if int(self.counts_per_rev) != self.counts_per_rev or self.counts_per_rev < 0:
+            raise InputError(
+                f"sensor.counts_per_rev: {self.counts_per_rev!r} is not allowed; a whole number ≥ 0"
+            )
+        if not (np.isfinite(self.noise_counts) and self.noise_counts >= 0):
+            raise InputError(f"sensor.noise_counts: {self.noise_counts!r} is not allowed; it must be ≥ 0")
+        if self.noise_counts > 0 and self.counts_per_rev == 0:
+            raise InputError("sensor.noise_counts: noise is in counts, so counts_per_rev must be > 0")
+
+    @property
+    def resolution(self) -> float:
+        """One count, rad (0 for an ideal encoder)."""
+        return 2 * np.pi / self.counts_per_rev if self.counts_per_rev else 0.0
+
+    def rng(self) -> np.random.Generator:
+        """A fresh noise generator: the encoder's only state."""
+        return np.random.default_rng(self.seed)
+
+    def read(self, angle: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Encoder reading (rad) of the true rotor angle (rad)."""
+        if self.counts_per_rev == 0:
+            return np.array(angle, dtype=float)
+        counts = np.asarray(angle) / self.resolution
+        if self.noise_counts > 0:
+            counts = counts + self.noise_counts * rng.standard_normal(counts.shape)
+        return np.round(counts) * self.resolution

@@ -1,0 +1,267 @@
+"""The closed loop of Fig. 2: trajectory → motion controller → plant → encoder → velocity estimators.
+
+The plant is integrated by scipy over each servo period with the torque held (zero-order hold);
+the controller sees only encoder readings. A diverging loop stops early and is reported.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from controllers import (
+    DisturbanceObserver,
+    Gains,
+    LowPassFilter,
+    MotionController,
+    NotchFilter,
+    ServoController,
+    StateObserver,
+    VelocityEstimator,
+)
+from ddrobot.errors import InputError
+from ddrobot.flex import FlexibleDrive
+from ddrobot.integrate import IntegrationError, Stepper
+from ddrobot.kinematics import wafer_motion
+from ddrobot.metrics import ESTIMATES, compute_metrics
+from ddrobot.model import RobotModel
+from ddrobot.payload import Payload
+from ddrobot.plant import Friction, LoadDisturbance, Plant, PlantParams, Ripple
+from ddrobot.sensors import Encoder
+from ddrobot.summary import DEFAULT_RADIUS
+from ddrobot.trajectory import Reference, build_move
+
+HZ = 2 * np.pi  # rad/s per Hz
+MOTOR_SIGNALS = (
+    "theta_ref", "dtheta_ref", "ddtheta_ref", "theta_rotor", "dtheta_rotor", "theta_link",
+    "dtheta_link", "ddtheta_link", "theta_encoder", *(f"velocity_{e}" for e in ESTIMATES),
+    "velocity_feedback", "v", "d_hat", "tau", "tau_applied", "saturated", "twist",
+)  # fmt: skip
+
+
+def _payload(mass: float, inertia: float, offset: float = 0.0) -> Payload:
+    return Payload(mass=mass, inertia=inertia if mass > 0 else 0.0, offset=offset)
+
+
+def build_robot(scenario: dict[str, Any], *, controller: bool, urdf_xml: str | None = None) -> RobotModel:
+    """The plant's true arm, or (``controller=True``) the controller's deliberately imperfect model."""
+    robot = scenario["robot"]
+    if controller:
+        cm = scenario["controller"]["model"]
+        payload, scale = _payload(cm["payload_mass"], cm["payload_inertia"]), cm["mass_scale"]
+    else:
+        pl = scenario["plant"]["payload"]
+        payload, scale = _payload(pl["mass"], pl["inertia"], pl["offset"]), scenario["plant"]["mass_scale"]
+    return RobotModel.from_urdf(
+        robot["urdf"], payload=payload, rotor_inertia=robot["rotor_inertia"], mass_scale=scale,
+        urdf_xml=urdf_xml,
+    )
+
+
+def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
+    """The plant (truth) of a resolved scenario."""
+    p = scenario["plant"]
+    model = build_robot(scenario, controller=False, urdf_xml=urdf_xml)
+    flex = None
+    if p["flex"]["enabled"]:
+        if p["flex"]["stiffness"]:
+            k = np.asarray(p["flex"]["stiffness"])
+            omega = HZ * p["flex"]["frequency_hz"]
+            flex = FlexibleDrive(k, (2 * p["flex"]["damping"] / omega) * k)
+        else:
+            link = RobotModel.from_urdf(
+                model.spec.urdf_path, payload=model.spec.payload, rotor_inertia=(0.0,) * model.nq,
+                mass_scale=model.spec.mass_scale, urdf_xml=model.spec.urdf_xml,
+            )
+            flex = FlexibleDrive.from_frequency(
+                link, link.inverse_kinematics(DEFAULT_RADIUS, 0.0), HZ * p["flex"]["frequency_hz"],
+                p["flex"]["damping"],
+            )
+    fr, rp, ds = p["friction"], p["ripple"], p["disturbance"]
+    if fr["smoothing"] <= 0:
+        raise InputError(f"plant.friction.smoothing: {fr['smoothing']} rad/s must be > 0")
+    params = PlantParams(
+        friction=Friction(np.array(fr["coulomb"]), np.array(fr["viscous"]), fr["smoothing"])
+        if any(fr["coulomb"]) or any(fr["viscous"]) else None,
+        ripple=Ripple(np.array(rp["amplitude"]), rp["cycles_per_rev"]) if any(rp["amplitude"]) else None,
+        load=LoadDisturbance(
+            np.array(ds["load_torque"]), ds["start_s"], np.array(ds["sine_amplitude"]),
+            HZ * ds["sine_frequency_hz"],
+        ) if any(ds["load_torque"]) or any(ds["sine_amplitude"]) else None,
+        torque_limit=np.array(p["torque_limit"]),
+        current_lag_s=p["current_loop_lag_s"],
+    )
+    return Plant(model, flex, params)
+
+
+def build_servo(scenario: dict[str, Any], model: RobotModel) -> ServoController:
+    """Velocity estimators + computed-torque controller of a resolved scenario (rad/s API)."""
+    c = scenario["controller"]
+    dt = 1.0 / c["rate_hz"]
+    try:
+        observer = StateObserver(HZ * c["observer"]["bandwidth_hz"], c["observer"]["damping"], dt)
+        lowpass = LowPassFilter(HZ * c["filter"]["cutoff_hz"], c["filter"]["damping"], dt)
+        notch = NotchFilter(HZ * c["notch"]["center_hz"], HZ * c["notch"]["width_hz"], dt)
+        estimator = VelocityEstimator(observer, lowpass, c["feedback"], notch)
+        gains = Gains.from_bandwidth(HZ * c["pd"]["bandwidth_hz"], c["pd"]["damping"])
+        dob_hz = c["dob"]["bandwidth_hz"]
+        dob = DisturbanceObserver(HZ * dob_hz, dt) if dob_hz > 0 else None
+        limit = np.array(scenario["plant"]["torque_limit"])
+        return ServoController(estimator, MotionController(model, gains, dob=dob, torque_limit=limit))
+    except ValueError as exc:
+        raise InputError(f"controller: {exc}") from None
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A finished run: metrics (plain data), the per-tick time series and the resolved scenario."""
+
+    metrics: dict[str, Any]
+    timeseries: pd.DataFrame
+    scenario: dict[str, Any]
+
+
+def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str | None = None) -> RunResult:
+    """Run one resolved scenario.
+
+    Parameters
+    ----------
+    scenario : dict
+        A resolved scenario (:func:`ddrobot.scenario.resolve`).
+    progress : bool
+        Show a progress bar on stderr.
+    urdf_xml : str, optional
+        URDF text to use instead of reading ``robot.urdf`` (workers on other machines).
+    """
+    wall0 = time.perf_counter()
+    c, sim, traj = scenario["controller"], scenario["sim"], scenario["trajectory"]
+    if not c["rate_hz"] > 0:
+        raise InputError(f"controller.rate_hz: {c['rate_hz']} must be > 0")
+    if c["delay_samples"] < 0:
+        raise InputError(f"controller.delay_samples: {c['delay_samples']} must be ≥ 0")
+    settle = traj.get("settle_s", 0.0)
+    if not settle >= 0:
+        raise InputError(f"trajectory.settle_s: {settle} must be ≥ 0")
+    dt = 1.0 / c["rate_hz"]
+    plant = build_plant(scenario, urdf_xml)
+    servo = build_servo(scenario, build_robot(scenario, controller=True, urdf_xml=urdf_xml))
+    encoder = Encoder(scenario["sensor"]["counts_per_rev"], scenario["sensor"]["noise_counts"],
+                      scenario["sensor"]["seed"])
+    move = build_move(traj)
+    n_ticks = int(round((move.duration + settle) / dt)) + 1
+    ref = move.sample(np.arange(n_ticks) * dt, plant.model.arm)
+    stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"])
+    log, n_done, diverged_at = _run_loop(plant, servo, encoder, stepper, ref, dt, c["delay_samples"],
+                                         sim["max_velocity"], sim["max_twist"], progress)
+    frame = _timeseries(log, ref, plant, n_done)
+    sim_time = float(frame["t"].iloc[-1])
+    metrics = {
+        "feedback": c["feedback"],
+        **compute_metrics(_arrays(frame), move.duration, scenario["plant"]["wafer_friction"]),
+        "diverged": diverged_at is not None,
+        "diverged_at_s": diverged_at,
+        "natural_frequencies_hz": plant.natural_frequencies(ref.theta[n_ticks // 2]),
+        "sim_time_s": sim_time,
+        "move_time_s": move.duration,
+        "wall_time_s": time.perf_counter() - wall0,
+    }
+    metrics["real_time_factor"] = sim_time / metrics["wall_time_s"]
+    return RunResult(metrics, frame, scenario)
+
+
+def _run_loop(plant: Plant, servo: ServoController, encoder: Encoder, stepper: Stepper, ref: Reference,
+              dt: float, delay: int, max_velocity: float, max_twist: float,
+              progress: bool) -> tuple[dict[str, np.ndarray], int, float | None]:
+    n, n_ticks = plant.n, len(ref.t)
+    log = {name: np.full((n_ticks, n), np.nan) for name in MOTOR_SIGNALS}
+    log["saturated"] = np.zeros((n_ticks, n), dtype=bool)
+    y = plant.initial_state(ref.theta[0])
+    rng = encoder.rng()
+    state = servo.reset(encoder.read(plant.rotor_angle(y), rng))
+    pending: deque[np.ndarray] = deque(np.zeros(n) for _ in range(delay))
+    bar = _progress(n_ticks, progress)
+    accel = slice(3 * n, 4 * n) if plant.flex is not None else slice(n, 2 * n)
+    diverged_at = None
+    k = 0
+    for k in range(n_ticks):
+        t = k * dt
+        theta_enc = encoder.read(plant.rotor_angle(y), rng)
+        out = servo.step(state, theta_enc, ref.theta[k], ref.dtheta[k], ref.ddtheta[k])
+        pending.append(out.tau)
+        tau = pending.popleft()
+        vel = out.velocity
+        for name, value in (
+            ("theta_rotor", plant.rotor_angle(y)), ("dtheta_rotor", plant.rotor_velocity(y)),
+            ("theta_link", plant.link_angle(y)), ("dtheta_link", plant.link_velocity(y)),
+            ("theta_encoder", theta_enc), ("velocity_raw", vel.raw), ("velocity_filtered", vel.filtered),
+            ("velocity_observed", vel.observed), ("velocity_synthetic", vel.synthetic),
+            ("velocity_notch", vel.notch), ("velocity_feedback", vel.feedback), ("v", out.v),
+            ("d_hat", out.d_hat), ("tau", out.tau), ("tau_applied", plant.applied_torque(y, tau)),
+            ("saturated", out.saturated), ("ddtheta_link", plant.rhs(t, y, tau)[accel]),
+        ):  # fmt: skip
+            log[name][k] = value
+        if bar is not None and k % 100 == 0:
+            bar.update(min(100, n_ticks - bar.n))
+        if k == n_ticks - 1:
+            break
+        try:
+            y = stepper.step(t, y, tau, dt)
+        except IntegrationError:
+            diverged_at = t + dt
+            break
+        twist = plant.rotor_angle(y) - plant.link_angle(y)
+        if (not np.all(np.isfinite(y)) or np.max(np.abs(plant.rotor_velocity(y))) > max_velocity
+                or np.max(np.abs(twist)) > max_twist):
+            diverged_at = t + dt
+            break
+    if bar is not None:
+        bar.close()
+    return log, k + 1, diverged_at
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="tick", desc="simulate", leave=False)
+
+
+def _timeseries(log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int) -> pd.DataFrame:
+    log = {k: v[:n] for k, v in log.items()}
+    log["theta_ref"], log["dtheta_ref"], log["ddtheta_ref"] = ref.theta[:n], ref.dtheta[:n], ref.ddtheta[:n]
+    log["twist"] = log["theta_rotor"] - log["theta_link"]
+    wafer, wafer_vel, wafer_acc = wafer_motion(plant.model.arm, log["theta_link"], log["dtheta_link"],
+                                               log["ddtheta_link"])
+    target = ref.wafer_position[-1]
+    columns: dict[str, np.ndarray] = {"t": ref.t[:n]}
+    for name in MOTOR_SIGNALS:
+        for i in range(plant.n):
+            columns[f"{name}.m{i + 1}"] = log[name][:, i]
+    columns.update({
+        "wafer_x": wafer[:, 0], "wafer_y": wafer[:, 1],
+        "wafer_ref_x": ref.wafer_position[:n, 0], "wafer_ref_y": ref.wafer_position[:n, 1],
+        "wafer_vx": wafer_vel[:, 0], "wafer_vy": wafer_vel[:, 1],
+        "wafer_ax": wafer_acc[:, 0], "wafer_ay": wafer_acc[:, 1],
+        "wafer_acc": np.linalg.norm(wafer_acc, axis=1),
+        "wafer_error": np.linalg.norm(wafer - ref.wafer_position[:n], axis=1),
+        "wafer_distance": np.linalg.norm(wafer - target, axis=1),
+    })  # fmt: skip
+    return pd.DataFrame(columns)
+
+
+def _arrays(frame: pd.DataFrame) -> dict[str, np.ndarray]:
+    """Per-motor columns of a time series stacked back to (N, n) arrays."""
+    out: dict[str, np.ndarray] = {}
+    for col in frame.columns:
+        base, _, motor = col.rpartition(".m")
+        if base and motor.isdigit():
+            out.setdefault(base, []).append(frame[col].to_numpy())  # type: ignore[arg-type]
+        else:
+            out[col] = frame[col].to_numpy()
+    return {k: np.stack(v, axis=1) if isinstance(v, list) else v for k, v in out.items()}

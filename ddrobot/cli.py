@@ -114,10 +114,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     simulate = sub.add_parser("simulate", help="run one scenario and write a result folder")
     simulate.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's radial move)")
-    simulate.add_argument("--feedback", help="velocity feedback: raw, conventional, observer, "
-                          "model-correction, notch")
-    simulate.add_argument("--set", action="append", metavar="KEY=VALUE",
-                          help="override a scenario value, e.g. plant.payload.mass=0.5 (repeatable)")
+    simulate.add_argument(
+        "--feedback", help="velocity feedback: raw, conventional, observer, model-correction, notch"
+    )
+    simulate.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scenario value, e.g. plant.payload.mass=0.5 (repeatable)",
+    )
     simulate.add_argument("--out", required=True, help="result folder")
     simulate.add_argument("--json", action="store_true", help="print the metrics as JSON")
     simulate.set_defaults(func=_cmd_simulate)

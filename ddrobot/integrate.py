@@ -29,7 +29,9 @@ class Stepper:
 
     def __init__(self, rhs: Rhs, method: str, rtol: float, atol: float) -> None:
         if method not in INTEGRATORS:
-            raise InputError(f"sim.integrator: {method!r} is not allowed; use one of {', '.join(INTEGRATORS)}")
+            raise InputError(
+                f"sim.integrator: {method!r} is not allowed; use one of {', '.join(INTEGRATORS)}"
+            )
         for name, tol in (("sim.rtol", rtol), ("sim.atol", atol)):
             if not (np.isfinite(tol) and 0 < tol < 1):
                 raise InputError(f"{name}: {tol!r} is not allowed; 0 < tolerance < 1")
@@ -49,7 +51,9 @@ class Stepper:
             if not self._ode.successful():
                 raise IntegrationError(f"{self.method} failed at t = {t:.6f} s")
             return y1
-        sol = solve_ivp(self.rhs, (t, t + dt), y, method=self.method, rtol=self.rtol, atol=self.atol, args=(u,))
+        sol = solve_ivp(
+            self.rhs, (t, t + dt), y, method=self.method, rtol=self.rtol, atol=self.atol, args=(u,)
+        )
         if sol.status < 0:
             raise IntegrationError(f"{self.method} failed at t = {t:.6f} s: {sol.message}")
         return sol.y[:, -1]

@@ -42,16 +42,19 @@ class RadialArm:
         """Motor angles θ (rad) that put the wafer at radial position ``r`` (m), ``direction`` (rad)."""
         lo, hi = self.reach
         if not (np.isfinite(r) and lo < r < hi):
-            raise InputError(
-                f"radial position: r = {r!r} m is outside the workspace ({lo:.4g}, {hi:.4g}) m"
-            )
+            raise InputError(f"radial position: r = {r!r} m is outside the workspace ({lo:.4g}, {hi:.4g}) m")
         if not np.isfinite(direction):
             raise InputError(f"direction: {direction!r} rad is not a finite angle")
         beta = np.arccos((r - self.l3) / (self.l1 + self.l2))
         return np.array([direction + beta, direction - beta])
 
     def inverse_derivatives(
-        self, r: np.ndarray, dr: np.ndarray, ddr: np.ndarray, d: np.ndarray, dd: np.ndarray,
+        self,
+        r: np.ndarray,
+        dr: np.ndarray,
+        ddr: np.ndarray,
+        d: np.ndarray,
+        dd: np.ndarray,
         ddd: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact motor angle, velocity and acceleration along a path (r(t), Tθ(t)).
@@ -64,8 +67,7 @@ class RadialArm:
         if np.any(~np.isfinite(r)) or np.any(r <= lo) or np.any(r >= hi):
             bad = r[(~np.isfinite(r)) | (r <= lo) | (r >= hi)][0]
             raise InputError(
-                f"trajectory: radial position {bad:.4g} m is outside the workspace "
-                f"({lo:.4g}, {hi:.4g}) m"
+                f"trajectory: radial position {bad:.4g} m is outside the workspace ({lo:.4g}, {hi:.4g}) m"
             )
         s = self.l1 + self.l2
         c = (r - self.l3) / s

@@ -154,9 +154,7 @@ class RobotModel:
             raise InputError(f"mass_scale: {mass_scale!r} is not allowed; it must be > 0")
         if rotor_inertia is None:
             n_motors = sum(
-                1
-                for j in root.iter("joint")
-                if j.get("type") == "revolute" and j.find("mimic") is None
+                1 for j in root.iter("joint") if j.get("type") == "revolute" and j.find("mimic") is None
             )
             wafer_handler = drive == "absolute" and n_motors == len(TABLE_I_ROTOR_INERTIA)
             rotor_inertia = TABLE_I_ROTOR_INERTIA if wafer_handler else (0.0,) * n_motors
@@ -182,7 +180,10 @@ class RobotModel:
     # ----------------------------------------------------------------- dynamics
     def _symmetric(self, mq: np.ndarray) -> np.ndarray:
         """pin.crba fills the upper triangle only: mirror it."""
-        mq[self._lower] = mq.T[self._lower]
+        if self.nq == 2:
+            mq[1, 0] = mq[0, 1]
+        else:
+            mq[self._lower] = mq.T[self._lower]
         return mq
 
     def _q(self, theta: np.ndarray) -> np.ndarray:
@@ -218,9 +219,7 @@ class RobotModel:
         """Gravity torques g(θ), N m (zero for the horizontal wafer handler)."""
         return self.T.T @ pin.computeGeneralizedGravity(self.pin_model, self._data, self._q(theta))
 
-    def inverse_dynamics(
-        self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray
-    ) -> np.ndarray:
+    def inverse_dynamics(self, theta: np.ndarray, dtheta: np.ndarray, ddtheta: np.ndarray) -> np.ndarray:
         """Motor torques τ = M θ̈ + h + g, N m."""
         return self.mass_matrix(theta) @ ddtheta + self.bias(theta, dtheta) + self.gravity(theta)
 

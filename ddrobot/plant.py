@@ -21,8 +21,10 @@ from ddrobot.model import RobotModel
 
 
 def _per_motor(name: str, value: float | list[float], n: int, minimum: float = 0.0) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy() if np.ndim(value) == 0 else (
-        np.asarray(value, dtype=float)
+    arr = (
+        np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+        if np.ndim(value) == 0
+        else (np.asarray(value, dtype=float))
     )
     if arr.shape != (n,) or np.any(~np.isfinite(arr)) or np.any(arr < minimum):
         raise InputError(f"{name}: {np.asarray(value).tolist()} is not allowed; give {n} values ≥ {minimum}")
@@ -143,26 +145,30 @@ class Plant:
         """Link-side velocity, rad/s."""
         return y[..., 3 * self.n : 4 * self.n] if self.flex is not None else y[..., self.n : 2 * self.n]
 
-    def applied_torque(self, y: np.ndarray, tau_cmd: np.ndarray) -> np.ndarray:
-        """Motor torque acting on the rotor (after limit and current-loop lag), N m."""
+    def applied_torque(self, y: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """Motor torque acting on the rotor (after the current-loop lag), N m.
+
+        ``command`` is the torque command already clipped by :meth:`limit`.
+        """
         if self.params.current_lag_s > 0:
             return y[self.n_mech :]
-        return self.limit(tau_cmd)
+        return command
 
     def limit(self, tau: np.ndarray) -> np.ndarray:
-        """Clip a torque command to the drive's limit, N m."""
+        """Clip a torque command to the drive's limit, N m (once per servo period)."""
         lim = self.params.torque_limit
         return tau if lim is None else np.clip(tau, -lim, lim)
 
     # ---------------------------------------------------------------- dynamics
-    def rhs(self, t: float, y: np.ndarray, tau_cmd: np.ndarray) -> np.ndarray:
-        """dy/dt with the motor torque command ``tau_cmd`` (N m) held over the servo period."""
+    def rhs(self, t: float, y: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """dy/dt with the clipped motor torque command (N m, see :meth:`limit`) held over the period."""
         n, p = self.n, self.params
         theta_r = y[:n]
-        tau = self.applied_torque(y, tau_cmd)
+        tau = self.applied_torque(y, command)
         if p.ripple is not None:
             tau = tau + p.ripple.torque(theta_r)
-        load = p.load.torque(t) if p.load is not None else 0.0
+        if p.load is not None:
+            load = p.load.torque(t)
         dy = np.empty_like(y)
         if self.flex is None:
             w = y[n : 2 * n]
@@ -170,7 +176,7 @@ class Plant:
                 tau = tau - p.friction.torque(w)
             m, nle = self.model.dynamics(theta_r, w)
             dy[:n] = w
-            dy[n : 2 * n] = _solve(m, tau + load - nle)
+            dy[n : 2 * n] = _solve(m, (tau + load if p.load is not None else tau) - nle)
         else:
             theta_l, w_r, w_l = y[n : 2 * n], y[2 * n : 3 * n], y[3 * n : 4 * n]
             spring = self.flex.stiffness * (theta_r - theta_l) + self.flex.damping * (w_r - w_l)
@@ -180,9 +186,9 @@ class Plant:
             dy[:n] = w_r
             dy[n : 2 * n] = w_l
             dy[2 * n : 3 * n] = (tau - spring) / self.rotor_inertia
-            dy[3 * n : 4 * n] = _solve(m, spring + load - nle)
+            dy[3 * n : 4 * n] = _solve(m, (spring + load if p.load is not None else spring) - nle)
         if p.current_lag_s > 0:
-            dy[self.n_mech :] = (self.limit(tau_cmd) - y[self.n_mech :]) / p.current_lag_s
+            dy[self.n_mech :] = (command - y[self.n_mech :]) / p.current_lag_s
         return dy
 
     def energy(self, y: np.ndarray) -> float:

@@ -51,8 +51,9 @@ def write_json(path: Path, data: Any) -> None:
     _atomic(path, lambda p: p.write_text(text + "\n"))
 
 
-def write_result(out: str | os.PathLike[str], metrics: dict[str, Any], timeseries: pd.DataFrame,
-                 scenario: dict[str, Any]) -> Path:
+def write_result(
+    out: str | os.PathLike[str], metrics: dict[str, Any], timeseries: pd.DataFrame, scenario: dict[str, Any]
+) -> Path:
     """Write a result folder; metrics.json last."""
     folder = Path(out)
     (folder / METRICS).unlink(missing_ok=True)

@@ -67,9 +67,9 @@ DEFAULTS: dict[str, Any] = {
         "settle_s": 0.5,
     },
     "sim": {
-        "integrator": "ode:dopri5",
-        "rtol": 1e-7,
-        "atol": 1e-9,
+        "integrator": "ode:dop853",
+        "rtol": 1e-6,
+        "atol": 1e-8,
         "max_velocity": 100.0,  # rad/s: a faster rotor means the loop diverged
         "max_twist": 0.5,  # rad: a larger spring twist means the loop diverged
     },
@@ -113,10 +113,14 @@ def _check(default: Any, value: Any, key: str) -> Any:
     if isinstance(default, list):
         if isinstance(value, int | float) and not isinstance(value, bool) and default:
             return [float(value)] * len(default)
-        if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value):
+        if not isinstance(value, list) or any(
+            isinstance(v, bool) or not isinstance(v, int | float) for v in value
+        ):
             raise InputError(f"{key}: {value!r} is not allowed; it must be a list of numbers")
         if default and len(value) != len(default):
-            raise InputError(f"{key}: {value!r} has {len(value)} values; it needs {len(default)} (one per motor)")
+            raise InputError(
+                f"{key}: {value!r} has {len(value)} values; it needs {len(default)} (one per motor)"
+            )
         return [float(v) for v in value]
     raise AssertionError(key)
 
@@ -174,7 +178,11 @@ def resolve(
     layers = [data] + [nest(k.split(".") if isinstance(k, str) else k, v) for k, v in items]
     kind = DEFAULTS["trajectory"]["kind"]
     for layer in layers:
-        kind = layer.get("trajectory", {}).get("kind", kind) if isinstance(layer.get("trajectory"), dict) else kind
+        kind = (
+            layer.get("trajectory", {}).get("kind", kind)
+            if isinstance(layer.get("trajectory"), dict)
+            else kind
+        )
     scenario = copy.deepcopy(DEFAULTS)
     if kind == "radial":
         scenario["trajectory"].update(RADIAL_DEFAULTS)
@@ -197,7 +205,8 @@ def resolve(
 
 
 def load(
-    path: str | os.PathLike[str] | None = None, overrides: list[str] | dict[str, Any] = ()  # type: ignore[assignment]
+    path: str | os.PathLike[str] | None = None,
+    overrides: list[str] | dict[str, Any] = (),  # type: ignore[assignment]
 ) -> dict[str, Any]:
     """Read a scenario TOML (default: the paper's experiment) and resolve it."""
     p = Path(path) if path is not None else PAPER_SCENARIO

@@ -58,7 +58,10 @@ def build_robot(scenario: dict[str, Any], *, controller: bool, urdf_xml: str | N
         pl = scenario["plant"]["payload"]
         payload, scale = _payload(pl["mass"], pl["inertia"], pl["offset"]), scenario["plant"]["mass_scale"]
     return RobotModel.from_urdf(
-        robot["urdf"], payload=payload, rotor_inertia=robot["rotor_inertia"], mass_scale=scale,
+        robot["urdf"],
+        payload=payload,
+        rotor_inertia=robot["rotor_inertia"],
+        mass_scale=scale,
         urdf_xml=urdf_xml,
     )
 
@@ -75,11 +78,16 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
             flex = FlexibleDrive(k, (2 * p["flex"]["damping"] / omega) * k)
         else:
             link = RobotModel.from_urdf(
-                model.spec.urdf_path, payload=model.spec.payload, rotor_inertia=(0.0,) * model.nq,
-                mass_scale=model.spec.mass_scale, urdf_xml=model.spec.urdf_xml,
+                model.spec.urdf_path,
+                payload=model.spec.payload,
+                rotor_inertia=(0.0,) * model.nq,
+                mass_scale=model.spec.mass_scale,
+                urdf_xml=model.spec.urdf_xml,
             )
             flex = FlexibleDrive.from_frequency(
-                link, link.inverse_kinematics(DEFAULT_RADIUS, 0.0), HZ * p["flex"]["frequency_hz"],
+                link,
+                link.inverse_kinematics(DEFAULT_RADIUS, 0.0),
+                HZ * p["flex"]["frequency_hz"],
                 p["flex"]["damping"],
             )
     fr, rp, ds = p["friction"], p["ripple"], p["disturbance"]
@@ -87,12 +95,17 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
         raise InputError(f"plant.friction.smoothing: {fr['smoothing']} rad/s must be > 0")
     params = PlantParams(
         friction=Friction(np.array(fr["coulomb"]), np.array(fr["viscous"]), fr["smoothing"])
-        if any(fr["coulomb"]) or any(fr["viscous"]) else None,
+        if any(fr["coulomb"]) or any(fr["viscous"])
+        else None,
         ripple=Ripple(np.array(rp["amplitude"]), rp["cycles_per_rev"]) if any(rp["amplitude"]) else None,
         load=LoadDisturbance(
-            np.array(ds["load_torque"]), ds["start_s"], np.array(ds["sine_amplitude"]),
+            np.array(ds["load_torque"]),
+            ds["start_s"],
+            np.array(ds["sine_amplitude"]),
             HZ * ds["sine_frequency_hz"],
-        ) if any(ds["load_torque"]) or any(ds["sine_amplitude"]) else None,
+        )
+        if any(ds["load_torque"]) or any(ds["sine_amplitude"])
+        else None,
         torque_limit=np.array(p["torque_limit"]),
         current_lag_s=p["current_loop_lag_s"],
     )
@@ -150,14 +163,25 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
     dt = 1.0 / c["rate_hz"]
     plant = build_plant(scenario, urdf_xml)
     servo = build_servo(scenario, build_robot(scenario, controller=True, urdf_xml=urdf_xml))
-    encoder = Encoder(scenario["sensor"]["counts_per_rev"], scenario["sensor"]["noise_counts"],
-                      scenario["sensor"]["seed"])
+    encoder = Encoder(
+        scenario["sensor"]["counts_per_rev"], scenario["sensor"]["noise_counts"], scenario["sensor"]["seed"]
+    )
     move = build_move(traj)
     n_ticks = int(round((move.duration + settle) / dt)) + 1
     ref = move.sample(np.arange(n_ticks) * dt, plant.model.arm)
     stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"])
-    log, n_done, diverged_at = _run_loop(plant, servo, encoder, stepper, ref, dt, c["delay_samples"],
-                                         sim["max_velocity"], sim["max_twist"], progress)
+    log, n_done, diverged_at = _run_loop(
+        plant,
+        servo,
+        encoder,
+        stepper,
+        ref,
+        dt,
+        c["delay_samples"],
+        sim["max_velocity"],
+        sim["max_twist"],
+        progress,
+    )
     frame = _timeseries(log, ref, plant, n_done)
     sim_time = float(frame["t"].iloc[-1])
     metrics = {
@@ -174,9 +198,18 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
     return RunResult(metrics, frame, scenario)
 
 
-def _run_loop(plant: Plant, servo: ServoController, encoder: Encoder, stepper: Stepper, ref: Reference,
-              dt: float, delay: int, max_velocity: float, max_twist: float,
-              progress: bool) -> tuple[dict[str, np.ndarray], int, float | None]:
+def _run_loop(
+    plant: Plant,
+    servo: ServoController,
+    encoder: Encoder,
+    stepper: Stepper,
+    ref: Reference,
+    dt: float,
+    delay: int,
+    max_velocity: float,
+    max_twist: float,
+    progress: bool,
+) -> tuple[dict[str, np.ndarray], int, float | None]:
     n, n_ticks = plant.n, len(ref.t)
     log = {name: np.full((n_ticks, n), np.nan) for name in MOTOR_SIGNALS}
     log["saturated"] = np.zeros((n_ticks, n), dtype=bool)
@@ -193,7 +226,7 @@ def _run_loop(plant: Plant, servo: ServoController, encoder: Encoder, stepper: S
         theta_enc = encoder.read(plant.rotor_angle(y), rng)
         out = servo.step(state, theta_enc, ref.theta[k], ref.dtheta[k], ref.ddtheta[k])
         pending.append(out.tau)
-        tau = pending.popleft()
+        tau = plant.limit(pending.popleft())
         vel = out.velocity
         for name, value in (
             ("theta_rotor", plant.rotor_angle(y)), ("dtheta_rotor", plant.rotor_velocity(y)),
@@ -215,8 +248,11 @@ def _run_loop(plant: Plant, servo: ServoController, encoder: Encoder, stepper: S
             diverged_at = t + dt
             break
         twist = plant.rotor_angle(y) - plant.link_angle(y)
-        if (not np.all(np.isfinite(y)) or np.max(np.abs(plant.rotor_velocity(y))) > max_velocity
-                or np.max(np.abs(twist)) > max_twist):
+        if (
+            not np.all(np.isfinite(y))
+            or np.max(np.abs(plant.rotor_velocity(y))) > max_velocity
+            or np.max(np.abs(twist)) > max_twist
+        ):
             diverged_at = t + dt
             break
     if bar is not None:
@@ -236,8 +272,9 @@ def _timeseries(log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int
     log = {k: v[:n] for k, v in log.items()}
     log["theta_ref"], log["dtheta_ref"], log["ddtheta_ref"] = ref.theta[:n], ref.dtheta[:n], ref.ddtheta[:n]
     log["twist"] = log["theta_rotor"] - log["theta_link"]
-    wafer, wafer_vel, wafer_acc = wafer_motion(plant.model.arm, log["theta_link"], log["dtheta_link"],
-                                               log["ddtheta_link"])
+    wafer, wafer_vel, wafer_acc = wafer_motion(
+        plant.model.arm, log["theta_link"], log["dtheta_link"], log["ddtheta_link"]
+    )
     target = ref.wafer_position[-1]
     columns: dict[str, np.ndarray] = {"t": ref.t[:n]}
     for name in MOTOR_SIGNALS:

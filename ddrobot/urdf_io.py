@@ -102,9 +102,7 @@ def link_inertial(link: ET.Element, source: str = "urdf") -> LinkInertial | None
     i_elem = elem.find("inertia")
     if i_elem is not None:
         names = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
-        ixx, ixy, ixz, iyy, iyz, izz = (
-            _attr_float(i_elem, k, f"{where} <inertia>", 0.0) for k in names
-        )
+        ixx, ixy, ixz, iyy, iyz, izz = (_attr_float(i_elem, k, f"{where} <inertia>", 0.0) for k in names)
         tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     origin = elem.find("origin")
     xyz = _floats(origin.get("xyz") if origin is not None else None, 3, f"{where} origin xyz")
@@ -140,9 +138,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
 def restore_mimic(written: str, original: ET.Element) -> str:
     """Put back the ``<mimic>`` elements that yourdfpy 0.0.60 drops when writing."""
     root = ET.fromstring(written)
-    mimics = {
-        j.get("name"): j.find("mimic") for j in original.iter("joint") if j.find("mimic") is not None
-    }
+    mimics = {j.get("name"): j.find("mimic") for j in original.iter("joint") if j.find("mimic") is not None}
     for joint in root.iter("joint"):
         mimic = mimics.get(joint.get("name"))
         if mimic is not None and joint.find("mimic") is None:

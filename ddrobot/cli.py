@@ -69,8 +69,8 @@ def _summary_lines(metrics: dict) -> str:
         f"move and settle     {opt(metrics['move_and_settle_time_s'], 1.0, 's (±50 µm)')}",
         f"peak twist          {motors(metrics['peak_twist_rad'], 1e3, ' mrad')}",
         f"peak / RMS torque   {motors(metrics['peak_torque'])} / {motors(metrics['rms_torque'])} N m",
-        f"wafer acceleration  {metrics['peak_wafer_acceleration']:.3g} m/s² peak"
-        f" (slip above {metrics['wafer_acceleration_limit']:.3g}: {'SLIPS' if metrics['wafer_slip'] else 'ok'})",
+        f"wafer acceleration  {metrics['peak_wafer_acceleration']:.3g} m/s² peak (slip above "
+        f"{metrics['wafer_acceleration_limit']:.3g}: {'SLIPS' if metrics['wafer_slip'] else 'ok'})",
         "velocity error RMS  "
         + "; ".join(f"{k} {motors(v, 1.0)}" for k, v in metrics["velocity_error_rms"].items())
         + " rad/s",
@@ -126,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="result folder")
     simulate.add_argument("--json", action="store_true", help="print the metrics as JSON")
     simulate.set_defaults(func=_cmd_simulate)
+
+    # Commands defined in their own modules: each module's add_cli(sub) adds its subparser.
+    # (play: ddrobot.playback; sweep: ddrobot.sweep)
     return parser
 
 

@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/ddrobot info
+	$(BIN)/ddrobot reproduce
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -99,6 +99,36 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from ddrobot.reproduce import reproduce
+
+    report = reproduce(args.out, workers=args.workers, progress=sys.stderr.isatty(), quick=args.quick)
+    metrics = json.loads((report.parent / "metrics.json").read_text())
+    claims = metrics["claims"]
+    ti, sv = claims["tracking_improvement"], claims["synthetic_vs_best_other"]
+    verdict = {True: "holds", False: "FAILS"}
+    print(
+        f"tracking improvement RMS  {', '.join(f'{v:.1f}' for v in ti['rms'])}  "
+        f"(≥ {ti['rms_threshold']:g}: {verdict[ti['holds']]})"
+    )
+    print(
+        f"tracking improvement peak {', '.join(f'{v:.1f}' for v in ti['peak'])}  "
+        f"(≥ {ti['peak_threshold']:g}: {verdict[ti['peak_holds']]})"
+    )
+    print(
+        f"synthetic / best other    {', '.join(f'{v:.2f}' for v in sv['value'])}  "
+        f"(< {sv['threshold']:g}: {verdict[sv['holds']]})"
+    )
+    svr = claims["synthetic_vs_best_other_rigid"]
+    print(
+        f"  vs rigid-body velocity  {', '.join(f'{v:.2f}' for v in svr['value'])}  "
+        f"(< {svr['threshold']:g}: {verdict[svr['holds']]})"
+    )
+    print(f"{metrics['runs']} runs in {metrics['wall_time_s']:.0f} s")
+    print(f"report: {report.resolve()}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     parser = _Parser(prog="ddrobot", description=__doc__)
@@ -126,6 +156,12 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="result folder")
     simulate.add_argument("--json", action="store_true", help="print the metrics as JSON")
     simulate.set_defaults(func=_cmd_simulate)
+
+    rep = sub.add_parser("reproduce", help="the paper's experiment: every variant, figures, claims, report")
+    rep.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
+    rep.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    rep.add_argument("--quick", action="store_true", help="skip the robustness grid and fair comparison")
+    rep.set_defaults(func=_cmd_reproduce)
 
     # Commands defined in their own modules: each module's add_cli(sub) adds its subparser.
     # (play: ddrobot.playback; sweep: ddrobot.sweep)

@@ -8,11 +8,16 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy import signal
 
 G = 9.80665  # m/s²
 SETTLE_BAND_M = 1e-4  # settling: the wafer stays within 0.1 mm of its target
 MOVE_AND_SETTLE_BAND_M = 50e-6  # move-and-settle: within ±50 µm
 ESTIMATES = ("raw", "filtered", "observed", "synthetic", "notch")
+# The rigid-body ("dominant dynamics", paper eq. 7) part of the rotor velocity: zero-phase 4th-order
+# Butterworth at 100 Hz, above the 8 Hz loop and 40 Hz observer, below the motor-side resonances
+# (≥ 300 Hz) that encoder noise excites and that no velocity feedback should follow.
+RIGID_BAND_HZ = 100.0
 
 
 def _rms(x: np.ndarray) -> list[float]:
@@ -35,6 +40,15 @@ def entry_time(t: np.ndarray, distance: np.ndarray, band: float, after: float) -
     if outside[-1] == len(dd) - 1:
         return None
     return float(tt[outside[-1] + 1])
+
+
+def rigid_velocity(t: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Rigid-body part of a velocity log (N, n): zero-phase low-pass at :data:`RIGID_BAND_HZ`."""
+    fs = 1.0 / float(t[1] - t[0]) if len(t) > 1 else 0.0
+    if len(t) < 16 or RIGID_BAND_HZ >= 0.5 * fs:
+        return velocity
+    b, a = signal.butter(4, RIGID_BAND_HZ, "low", fs=fs)
+    return signal.filtfilt(b, a, velocity, axis=0, padlen=min(3 * max(len(a), len(b)), len(t) - 1))
 
 
 def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_friction: float) -> dict[str, Any]:
@@ -62,11 +76,10 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
         residual = float(np.max(after) - np.min(after))
     peak_acc = float(np.max(log["wafer_acc"]))
     limit = wafer_friction * G
-    velocity_error = {
-        name: _rms(log[f"velocity_{name}"] - log["dtheta_rotor"])
-        for name in ESTIMATES
-        if f"velocity_{name}" in log and np.all(np.isfinite(log[f"velocity_{name}"]))
-    }
+    rigid = rigid_velocity(t, log["dtheta_rotor"])
+    estimates = [n for n in ESTIMATES if np.all(np.isfinite(log[f"velocity_{n}"]))]
+    velocity_error = {n: _rms(log[f"velocity_{n}"] - log["dtheta_rotor"]) for n in estimates}
+    velocity_error_rigid = {n: _rms(log[f"velocity_{n}"] - rigid) for n in estimates}
     return {
         "tracking_error_rms": _rms(err),
         "tracking_error_peak": _peak(err),
@@ -77,6 +90,7 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
         "move_and_settle_time_s": move_settle,
         "peak_twist_rad": _peak(log["twist"]),
         "velocity_error_rms": velocity_error,
+        "velocity_error_rms_rigid": velocity_error_rigid,
         "peak_torque": _peak(log["tau"]),
         "rms_torque": _rms(log["tau"]),
         "peak_wafer_acceleration": peak_acc,

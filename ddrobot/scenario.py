@@ -58,7 +58,7 @@ DEFAULTS: dict[str, Any] = {
         "dob": {"bandwidth_hz": 5.0},
         "observer": {"bandwidth_hz": 40.0, "damping": 0.7},
         "filter": {"cutoff_hz": 20.0, "damping": 0.7},
-        "notch": {"center_hz": 22.0, "width_hz": 10.0},
+        "notch": {"center_hz": 330.0, "width_hz": 150.0},  # at the motor-side resonance
     },
     "trajectory": {
         "kind": "radial",

@@ -129,8 +129,35 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from ddrobot.bench import run_bench
+
+    figures = run_bench(integrators=not args.quick)
+    if args.json:
+        print(json.dumps(figures, indent=2))
+        return 0
+    run = figures["paper_run"]
+    print(f"mass_matrix + bias        {figures['mass_matrix_plus_bias_us']:.1f} µs per call")
+    print(f"dynamics (M and h, once)  {figures['dynamics_us']:.1f} µs")
+    print(f"plant right-hand side     {figures['plant_rhs_us']:.1f} µs")
+    print(f"servo tick (estimators + computed torque, real model)  {figures['servo_tick_us']:.1f} µs")
+    print(
+        f"paper run ({run['integrator']})  {run['wall_time_s']:.2f} s wall for {run['sim_time_s']:.2f} s, "
+        f"{run['real_time_factor']:.2f}× real time, {run['us_per_tick']:.0f} µs/tick, "
+        f"{run['rhs_per_tick']:.1f} RHS calls/tick"
+    )
+    for row in figures.get("integrators", []):
+        print(
+            f"  {row['integrator']:<11} rtol {row['rtol']:.0e}  {row['wall_time_s']:.2f} s  "
+            f"{row['real_time_factor']:.2f}× real time  {row['rhs_per_tick']:.1f} RHS/tick"
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
+    from ddrobot import playback, sweep
+
     parser = _Parser(prog="ddrobot", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -163,8 +190,15 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true", help="skip the robustness grid and fair comparison")
     rep.set_defaults(func=_cmd_reproduce)
 
+    bench = sub.add_parser("bench", help="performance figures")
+    bench.add_argument("--json", action="store_true", help="print JSON")
+    bench.add_argument("--quick", action="store_true", help="skip the integrator comparison")
+    bench.set_defaults(func=_cmd_bench)
+
     # Commands defined in their own modules: each module's add_cli(sub) adds its subparser.
     # (play: ddrobot.playback; sweep: ddrobot.sweep)
+    playback.add_cli(sub)
+    sweep.add_cli(sub)
     return parser
 
 

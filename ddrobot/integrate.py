@@ -35,12 +35,19 @@ class Stepper:
         for name, tol in (("sim.rtol", rtol), ("sim.atol", atol)):
             if not (np.isfinite(tol) and 0 < tol < 1):
                 raise InputError(f"{name}: {tol!r} is not allowed; 0 < tolerance < 1")
-        self.rhs, self.method, self.rtol, self.atol = rhs, method, rtol, atol
+        self.method, self.rtol, self.atol = method, rtol, atol
+        self.evaluations = 0  # right-hand-side calls so far (the cost driver)
+        self._rhs = rhs
         self._u = np.zeros(0)
         self._ode = None
         if method.startswith("ode:"):
-            self._ode = ode(lambda t, y: rhs(t, y, self._u))
+            self._ode = ode(lambda t, y: self.rhs(t, y, self._u))
             self._ode.set_integrator(method[4:], rtol=rtol, atol=atol, nsteps=100000)
+
+    def rhs(self, t: float, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The counted right-hand side."""
+        self.evaluations += 1
+        return self._rhs(t, y, u)
 
     def step(self, t: float, y: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         """The state at t + dt (s) from y at t with input u held."""

@@ -132,8 +132,16 @@ def _fair_section(fair: dict[str, Any] | None) -> str:
             if f["best"] is None
             else ", ".join(f"{k.split('.')[-2]} {v:g} Hz" for k, v in f["best"].items())
         )
+        edge = ", ".join(k.split(".")[-2] for k in f.get("best_on_grid_edge", [])) or "no"
         rows.append(
-            [variant, best, _fmt(f.get("tracking_error_rms"), 1e3), _fmt(f["ratio"]), str(f["admissible"])]
+            [
+                variant,
+                best,
+                edge,
+                _fmt(f.get("tracking_error_rms"), 1e3),
+                _fmt(f["ratio"]),
+                str(f["admissible"]),
+            ]
         )
     return (
         f"<p>Each baseline gets its own best gains and filter from the grid {grid}; the objective is the "
@@ -144,6 +152,7 @@ def _fair_section(fair: dict[str, Any] | None) -> str:
             [
                 "baseline",
                 "best grid point",
+                "on the grid's edge",
                 "tracking RMS [mrad]",
                 "ratio to model correction",
                 "admissible runs",
@@ -190,8 +199,8 @@ def render(folder: Path) -> str:
         f"</title><style>{CSS}</style></head><body>",
         "<h1>Model correction control of a direct-drive wafer handler</h1>",
         f"<p>Scenario <code>{html.escape(metrics['scenario'])}</code>: radial move 0.2 → 0.7 m, "
-        f"{metrics['runs']} simulations in {metrics['wall_time_s']:.0f} s. Paper's protocol: the same gains and "
-        "filter for both loops; the conventional loop is model correction with the observer disconnected "
+        f"{metrics['runs']} simulations in {metrics['wall_time_s']:.0f} s. Paper's protocol: the same gains "
+        "and filter for both loops; the conventional loop is model correction with the observer disconnected "
         "(θ̇s = F·raw).</p>",
         playback,
         "<h2>Claims</h2>",

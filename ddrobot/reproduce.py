@@ -22,10 +22,12 @@ ROBUST_PAYLOADS = (0.0, 0.058, 0.5)  # kg, unknown to the controller
 ROBUST_FLEX_HZ = (15.0, 22.0, 35.0)
 WAFER_DISK_RADIUS = 0.1  # m: a payload's inertia is that of a 200 mm disk of its mass
 ROTATIONAL = {"kind": "rotational", "radius": 0.45, "direction_start": 0.0, "direction_end": math.pi / 2}
+# A first search on PD {4, 8, 12} x DOB {0, 2.5, 5} x cutoff {15, 30, 60} Hz put both baselines'
+# optimum on its edge (PD 12, DOB 0, cutoff 60), so the grid reaches past it.
 FAIR_GRID = {
-    "controller.pd.bandwidth_hz": [4.0, 8.0, 12.0],
-    "controller.dob.bandwidth_hz": [0.0, 2.5, 5.0],
-    "controller.filter.cutoff_hz": [15.0, 30.0, 60.0],
+    "controller.pd.bandwidth_hz": [8.0, 12.0, 16.0, 20.0],
+    "controller.dob.bandwidth_hz": [0.0, 2.5],
+    "controller.filter.cutoff_hz": [30.0, 60.0, 120.0],
 }
 
 
@@ -167,8 +169,10 @@ def fair_comparison(results: dict[str, dict[str, Any]], correction: dict[str, An
         name = min(admissible, key=lambda n: _worst(admissible[n]))
         values = [float(v) for v in name.split("|", 1)[1].split(",")]
         best = admissible[name]
+        on_edge = [k for k, v in zip(keys, values, strict=True) if v in (FAIR_GRID[k][0], FAIR_GRID[k][-1])]
         out[variant] = {
             "best": dict(zip(keys, values, strict=True)),
+            "best_on_grid_edge": on_edge,
             "tracking_error_rms": best["tracking_error_rms"],
             "worst_rms": _worst(best),
             "ratio": _worst(best) / _worst(correction),

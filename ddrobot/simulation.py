@@ -192,6 +192,7 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
         "natural_frequencies_hz": plant.natural_frequencies(ref.theta[n_ticks // 2]),
         "sim_time_s": sim_time,
         "move_time_s": move.duration,
+        "rhs_evaluations_per_tick": stepper.evaluations / max(n_done - 1, 1),
         "wall_time_s": time.perf_counter() - wall0,
     }
     metrics["real_time_factor"] = sim_time / metrics["wall_time_s"]

@@ -189,7 +189,9 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
         **compute_metrics(_arrays(frame), move.duration, scenario["plant"]["wafer_friction"]),
         "diverged": diverged_at is not None,
         "diverged_at_s": diverged_at,
-        "natural_frequencies_hz": plant.natural_frequencies(ref.theta[n_ticks // 2]),
+        "natural_frequencies_hz": plant.natural_frequencies(
+            plant.model.inverse_kinematics(DEFAULT_RADIUS, float(ref.direction[0]))
+        ),
         "sim_time_s": sim_time,
         "move_time_s": move.duration,
         "rhs_evaluations_per_tick": stepper.evaluations / max(n_done - 1, 1),

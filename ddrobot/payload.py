@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,11 +10,11 @@ import numpy as np
 import pinocchio as pin
 import yourdfpy
 
+from ddrobot.atomic import atomic_write_text
 from ddrobot.errors import InputError
 from ddrobot.inertia import inertia_tensor, validate_inertia
 from ddrobot.urdf_io import (
     LinkInertial,
-    atomic_write_text,
     find_link,
     link_inertial,
     parse_urdf,
@@ -125,8 +124,3 @@ def write_payload_urdf(
     if len([j for j in written.iter("joint") if j.find("mimic") is not None]) != n_mimic:
         raise RuntimeError("mimic joints did not round-trip through yourdfpy")
     return atomic_write_text(dst, '<?xml version="1.0"?>\n' + text)
-
-
-def element_inertial(root: ET.Element, link: str) -> LinkInertial | None:
-    """The inertial of the link called ``link`` in a parsed URDF."""
-    return link_inertial(find_link(root, link))

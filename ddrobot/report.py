@@ -8,9 +8,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from ddrobot.atomic import atomic_write_text
 from ddrobot.reproduce import evaluate_claims
 from ddrobot.results import read_scenario
-from ddrobot.urdf_io import atomic_write_text
 
 CSS = """
 body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;color:#222;line-height:1.4}

@@ -189,6 +189,7 @@ def reproduce(
     ``quick`` skips the robustness grid and the fair-comparison search (tests use it).
     """
     from ddrobot.figures import write_figures
+    from ddrobot.playback import write_html
     from ddrobot.report import write_report
 
     t0 = time.perf_counter()
@@ -209,6 +210,7 @@ def reproduce(
         else fair_comparison({j.name: results[j.name] for j in fair}, variants["model-correction"])
     )
     figures = write_figures(folder, VARIANTS)
+    write_html([folder / "model-correction", folder / "conventional"], folder / "playback.html")
     metrics = {
         "schema": "ddrobot.reproduce/1",
         "scenario": str(sc.PAPER_SCENARIO),

@@ -9,32 +9,19 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import tomllib
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from ddrobot.atomic import atomic_write
 from ddrobot.errors import InputError
 from ddrobot.scenario import to_toml
 
 SCHEMA = "ddrobot.result/1"
 METRICS, TIMESERIES, SCENARIO = "metrics.json", "timeseries.parquet", "scenario.toml"
-
-
-def _atomic(path: Path, write: Callable[[Path], None]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _json_default(obj: Any) -> Any:
@@ -48,7 +35,7 @@ def _json_default(obj: Any) -> Any:
 def write_json(path: Path, data: Any) -> None:
     """Atomic JSON write; NaN is never written (null instead, DESIGN §6b)."""
     text = json.dumps(data, indent=2, default=_json_default, allow_nan=False)
-    _atomic(path, lambda p: p.write_text(text + "\n"))
+    atomic_write(path, lambda p: p.write_text(text + "\n"))
 
 
 def write_result(
@@ -57,8 +44,8 @@ def write_result(
     """Write a result folder; metrics.json last."""
     folder = Path(out)
     (folder / METRICS).unlink(missing_ok=True)
-    _atomic(folder / TIMESERIES, lambda p: timeseries.to_parquet(p, index=False))
-    _atomic(folder / SCENARIO, lambda p: p.write_text(to_toml(scenario)))
+    atomic_write(folder / TIMESERIES, lambda p: timeseries.to_parquet(p, index=False))
+    atomic_write(folder / SCENARIO, lambda p: p.write_text(to_toml(scenario)))
     write_json(folder / METRICS, {"schema": SCHEMA, **metrics})
     return folder
 

@@ -8,7 +8,6 @@ rewritten through yourdfpy with the repairs DESIGN.md §2 lists.
 from __future__ import annotations
 
 import os
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -118,21 +117,6 @@ def find_link(root: ET.Element, name: str) -> ET.Element:
             return link
     names = [link.get("name") for link in root.iter("link")]
     raise InputError(f"urdf: no link named {name!r}; links: {', '.join(map(str, names))}")
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    dst = Path(path)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, dst)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return dst
 
 
 def restore_mimic(written: str, original: ET.Element) -> str:

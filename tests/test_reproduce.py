@@ -47,11 +47,12 @@ def test_synthetic_velocity_beats_filtered_and_observed(paper: Path) -> None:
 
 def test_outputs_exist(paper: Path) -> None:
     for name in ("fig4_velocity_motor1.png", "fig5_velocity_motor2.png", "fig6_tracking_motor1.png",
-                 "fig7_tracking_motor2.png", "wafer_error.png", "report.html"):  # fmt: skip
+                 "fig7_tracking_motor2.png", "wafer_error.png", "report.html", "playback.html"):  # fmt: skip
         assert (paper / name).stat().st_size > 1000, name
     for variant in VARIANTS:
         assert is_result(paper / variant)
     assert set(_metrics(paper)["variants"]) == set(VARIANTS)
+    assert 'href="playback.html"' in (paper / "report.html").read_text()
 
 
 def test_report_claims_are_computed_from_metrics_json(paper: Path, tmp_path: Path) -> None:

@@ -1,0 +1,597 @@
+"""Meshcat playback of result folders: live in the browser, or one self-contained HTML file.
+
+Each result is drawn as its own robot (the first with the URDF's materials, the others ghosted in
+distinct colours), posed on its link side, the side of the flexible drive the encoders never see:
+q = T θ_display with θ_display = θ_rotor + K (θ_link − θ_rotor), K = ``exaggerate`` (1: the true
+deflection). A thin skeleton of each robot follows the rotor angles (where a rigid arm would be),
+so the deflection shows as the gap between the two. The wafer's reference and actual paths are
+drawn as lines, and the target station (the end of the reference) as a translucent disk.
+
+The motion is published as a Meshcat animation (play, pause and scrub in the browser's
+"Animations" controls), resampled to ``fps`` frames per second of wall time, each frame showing
+``speed / fps`` seconds more of simulated time.
+
+Meshcat 0.3.2 traps (DESIGN.md §8): Pinocchio's camera helpers fail, and the browser's orbit
+controls always look at the world origin (a translation of ``/Cameras/default`` moves the camera,
+not what it looks at). The drawing, the grid and the axes are therefore translated so that the
+workspace centre sits at the origin, and the camera is placed by its ``position`` property.
+
+Meshcat and Pinocchio's visualizer are imported inside the functions, so importing this module
+(the CLI does) stays cheap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import math
+import os
+import signal
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ddrobot.errors import InputError
+
+if TYPE_CHECKING:
+    import meshcat
+    import pinocchio as pin
+
+    from ddrobot.model import RobotModel
+
+ROOT = "ddrobot"  # viewer node (under the given viewer) that holds everything playback draws
+GHOST_COLOURS = ((0.85, 0.15, 0.15), (0.60, 0.25, 0.80), (0.05, 0.65, 0.65), (0.95, 0.70, 0.05))  # RGB
+GHOST_OPACITY = 0.35
+FIRST_LINE_COLOUR = (0.10, 0.10, 0.10)  # RGB of the first result's skeleton and wafer path
+REFERENCE_COLOUR = (1.0, 1.0, 1.0)  # RGB of the wafer's reference path
+TARGET_COLOUR, TARGET_OPACITY = (1.0, 0.85, 0.0), 0.5
+TARGET_RADIUS = 0.11  # m: a station a little larger than a 200 mm wafer
+CAMERA_DISTANCE = 1.45  # × workspace radius: frames the workspace in Meshcat's 75° (vertical) view
+CAMERA_DIRECTION = (0.35, -0.80, 0.85)  # from the workspace centre towards the camera (base frame)
+LINE_LIFT = 0.003  # m: overlays drawn this far above the wafer plane
+SERVER_TIMEOUT_MS = 3000
+
+_MOTOR_SIGNALS = ("theta_rotor", "theta_link")
+_WAFER_COLUMNS = ("wafer_x", "wafer_y", "wafer_ref_x", "wafer_ref_y")
+
+
+# --------------------------------------------------------------------------- reading results
+@dataclass(frozen=True)
+class Recording:
+    """One result folder read for playback.
+
+    Attributes
+    ----------
+    folder : Path
+        The result folder.
+    label : str
+        Name of its robot in the viewer (the feedback variant, else the folder name).
+    robot : RobotModel
+        The robot of the result's scenario (kinematics and visuals come from its URDF).
+    t : ndarray, shape (n,)
+        Sample times, s (strictly increasing).
+    theta_rotor, theta_link : ndarray, shape (n, nq)
+        Rotor (encoder side) and link side angles in motor coordinates, rad.
+    wafer, wafer_ref : ndarray, shape (n, 2)
+        Actual and reference wafer centre (x, y) in the base frame, m.
+    """
+
+    folder: Path
+    label: str
+    robot: RobotModel
+    t: np.ndarray
+    theta_rotor: np.ndarray
+    theta_link: np.ndarray
+    wafer: np.ndarray
+    wafer_ref: np.ndarray
+
+    def rotor_at(self, times: np.ndarray) -> np.ndarray:
+        """Rotor angles (rad) linearly interpolated at ``times`` (s), held beyond the record; (m, nq)."""
+        return _interp(times, self.t, self.theta_rotor)
+
+    def display_at(self, times: np.ndarray, exaggerate: float) -> np.ndarray:
+        """Shown motor angles θ_rotor + K (θ_link − θ_rotor) (rad) at ``times`` (s); shape (m, nq)."""
+        rotor = self.rotor_at(times)
+        return rotor + exaggerate * (_interp(times, self.t, self.theta_link) - rotor)
+
+
+def _interp(times: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(times, t, column) for column in values.T])
+
+
+def read_recording(folder: str | os.PathLike[str]) -> Recording:
+    """Read one result folder for playback.
+
+    Parameters
+    ----------
+    folder : path
+        A result folder (metrics.json, timeseries.parquet, scenario.toml).
+
+    Raises
+    ------
+    InputError
+        The folder is not a result, a file or a time-series column is missing, or the samples
+        are not finite at increasing times.
+    """
+    from ddrobot.model import RobotModel
+    from ddrobot.results import read_metrics, read_scenario, read_timeseries
+    from ddrobot.scenario import get
+
+    path = Path(folder)
+    metrics = read_metrics(path)
+    frame = read_timeseries(path)
+    robot = RobotModel.from_urdf(get(read_scenario(path), "robot.urdf"))
+    motors = [f"{signal}.m{i + 1}" for signal in _MOTOR_SIGNALS for i in range(robot.nq)]
+    missing = [c for c in ("t", *motors, *_WAFER_COLUMNS) if c not in frame.columns]
+    if missing:
+        raise InputError(f"result: {str(path)!r} has no time series {', '.join(missing)}")
+    data = frame[["t", *motors, *_WAFER_COLUMNS]].to_numpy(dtype=float)
+    t = data[:, 0]
+    if len(t) < 2 or not np.all(np.isfinite(data)) or np.any(np.diff(t) <= 0):
+        raise InputError(
+            f"result: {str(path)!r}: the time series needs ≥ 2 finite samples at increasing times"
+        )
+    nq = robot.nq
+    return Recording(
+        folder=path,
+        label=str(metrics.get("feedback") or path.name),
+        robot=robot,
+        t=t,
+        theta_rotor=data[:, 1 : 1 + nq],
+        theta_link=data[:, 1 + nq : 1 + 2 * nq],
+        wafer=data[:, 1 + 2 * nq : 3 + 2 * nq],
+        wafer_ref=data[:, 3 + 2 * nq : 5 + 2 * nq],
+    )
+
+
+def _kinematics(robot: RobotModel) -> tuple[Any, ...]:
+    """What must agree for robots to be drawn side by side: joints, their placements, the tool."""
+    model = robot.pin_model
+    placements = np.array([p.homogeneous for p in model.jointPlacements])
+    return tuple(model.names), robot.spec.tool_frame, placements
+
+
+def read_recordings(result_dirs: Sequence[str | os.PathLike[str]]) -> list[Recording]:
+    """Read result folders for playback; they must all be results of one robot.
+
+    Labels are made unique by appending the result's position (``conventional-2``).
+
+    Raises
+    ------
+    InputError
+        No folder, a folder that is not a result (see :func:`read_recording`), or results of
+        robots with different joints, joint placements or tool frame.
+    """
+    if not result_dirs:
+        raise InputError("play: give at least one result folder")
+    recordings: list[Recording] = []
+    for i, folder in enumerate(result_dirs):
+        rec = read_recording(folder)
+        if any(r.label == rec.label for r in recordings):
+            rec = replace(rec, label=f"{rec.label}-{i + 1}")
+        recordings.append(rec)
+    names, tool, placements = _kinematics(recordings[0].robot)
+    for rec in recordings[1:]:
+        other_names, other_tool, other_placements = _kinematics(rec.robot)
+        if (
+            other_names != names
+            or other_tool != tool
+            or not np.allclose(other_placements, placements, rtol=0, atol=1e-9)
+        ):
+            raise InputError(
+                f"play: {str(rec.folder)!r} ({rec.robot.spec.urdf_path}) is a different robot from "
+                f"{str(recordings[0].folder)!r} ({recordings[0].robot.spec.urdf_path}); "
+                "results played together must share joints and link lengths"
+            )
+    return recordings
+
+
+# --------------------------------------------------------------------------- options
+def _check_options(speed: float, fps: int, exaggerate: float) -> None:
+    if not (math.isfinite(speed) and speed > 0):
+        raise InputError(f"--speed: {speed!r} is not allowed; it must be > 0 (1 = real time)")
+    if isinstance(fps, bool) or int(fps) != fps or not 1 <= fps <= 1000:
+        raise InputError(f"--fps: {fps!r} is not allowed; use a whole number of frames per second, 1–1000")
+    if not (math.isfinite(exaggerate) and exaggerate >= 0):
+        raise InputError(f"--exaggerate: {exaggerate!r} is not allowed; it must be ≥ 0 (1 = true deflection)")
+
+
+def frame_times(recordings: Sequence[Recording], speed: float, fps: int) -> np.ndarray:
+    """Simulated time (s) shown by each animation frame: t0 + k·speed/fps up to the longest record."""
+    t0 = min(r.t[0] for r in recordings)
+    duration = max(r.t[-1] for r in recordings) - t0
+    n = math.ceil(duration * fps / speed - 1e-9) + 1
+    return t0 + np.arange(n) * (speed / fps)
+
+
+# --------------------------------------------------------------------------- drawing
+def _rgb(colour: Sequence[float]) -> int:
+    """RGB in [0, 1] as the integer three.js takes."""
+    r, g, b = (int(round(255 * c)) for c in colour)
+    return (r << 16) | (g << 8) | b
+
+
+def _line(points: np.ndarray, colour: Sequence[float], *, segments: bool = False) -> Any:
+    """A polyline (or separate segments) through 3-D points (m), drawn over everything."""
+    import meshcat.geometry as mg
+
+    kind = mg.LineSegments if segments else mg.Line
+    material = mg.LineBasicMaterial(color=_rgb(colour), depthTest=False)
+    return kind(mg.PointsGeometry(np.asarray(points, dtype=np.float32).T), material)
+
+
+class _PulledForward:
+    """A viewer adaptor that pulls every material set through it towards the camera.
+
+    A ghost nearly coincides with the solid robot; without a (three.js) polygon offset the two
+    flicker where they overlap (z-fighting). Pinocchio builds the materials itself, so the offset
+    is added on their way to the viewer. Everything else goes to the wrapped viewer.
+    """
+
+    def __init__(self, viewer: meshcat.Visualizer) -> None:
+        self.viewer = viewer
+
+    def __getitem__(self, path: str) -> _PulledForward:
+        return _PulledForward(self.viewer[path])
+
+    def set_object(self, geometry: Any, material: Any = None) -> Any:
+        if material is not None:
+            material.properties.update(polygonOffset=True, polygonOffsetFactor=-1.0, polygonOffsetUnits=-4.0)
+        return self.viewer.set_object(geometry, material)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.viewer, name)
+
+
+class _Robot:
+    """One recording's robot in the viewer: Pinocchio's Meshcat visualizer and a rotor skeleton."""
+
+    def __init__(self, viewer: meshcat.Visualizer, rec: Recording, index: int) -> None:
+        import pinocchio as pin
+        from pinocchio.visualize import MeshcatVisualizer
+
+        robot = rec.robot
+        self.rec = rec
+        self.node = f"{ROOT}/{rec.label}"
+        model = robot.pin_model
+        visuals = pin.buildGeomFromUrdfString(
+            model, robot.spec.urdf_xml, pin.GeometryType.VISUAL, package_dirs=list(robot.spec.package_dirs)
+        )
+        ghost = None if index == 0 else (*GHOST_COLOURS[(index - 1) % len(GHOST_COLOURS)], GHOST_OPACITY)
+        if ghost is not None:  # the fixed base is the same in every result: draw it once
+            for geometry in list(visuals.geometryObjects):
+                if geometry.parentJoint == 0:
+                    visuals.removeGeometryObject(geometry.name)
+        self.viz = MeshcatVisualizer(model, None, visuals)
+        self.viz.initViewer(viewer=viewer if ghost is None else _PulledForward(viewer))
+        self.viz.loadViewerModel(rootNodeName=f"{self.node}/robot", visual_color=ghost)
+        self.viz.viewer = viewer
+        self.colour = FIRST_LINE_COLOUR if ghost is None else ghost[:3]
+        self.rotor_data = model.createData()
+        self.segments = _skeleton(model, model.getFrameId(robot.spec.tool_frame))
+        for joint, points in self.segments.items():
+            viewer[f"{self.node}/rotor_side/{model.names[joint]}"].set_object(
+                _line(points, self.colour, segments=True)
+            )
+
+    def pose(self, viewer: Any, theta_display: np.ndarray, theta_rotor: np.ndarray) -> None:
+        """Place the robot at θ_display and the skeleton at θ_rotor (rad) through ``viewer``.
+
+        ``viewer`` is a meshcat.Visualizer or an animation frame (same ``[]`` and set_transform).
+        """
+        import pinocchio as pin
+
+        robot, own = self.rec.robot, self.viz.viewer
+        self.viz.viewer = viewer
+        try:
+            self.viz.display(robot.T @ theta_display)
+        finally:
+            self.viz.viewer = own
+        pin.forwardKinematics(robot.pin_model, self.rotor_data, robot.T @ theta_rotor)
+        for joint in self.segments:
+            viewer[f"{self.node}/rotor_side/{robot.pin_model.names[joint]}"].set_transform(
+                self.rotor_data.oMi[joint].homogeneous
+            )
+
+
+def _skeleton(model: pin.Model, tool_frame: int) -> dict[int, np.ndarray]:
+    """Per moving joint, line segments (pairs of points, m, in the joint's frame) to its children.
+
+    The children are the child joints and the tool frame; a joint without any gets no entry.
+    """
+    children: dict[int, list[np.ndarray]] = {}
+    for joint in range(2, model.njoints):
+        children.setdefault(model.parents[joint], []).append(model.jointPlacements[joint].translation)
+    tool = model.frames[tool_frame]
+    children.setdefault(tool.parentJoint, []).append(tool.placement.translation)
+    return {
+        joint: np.array([p for end in ends for p in (np.zeros(3), end)])
+        for joint, ends in children.items()
+        if joint > 0
+    }
+
+
+def _points(robot: RobotModel, thetas: np.ndarray) -> np.ndarray:
+    """Joint origins and, last, the tool frame (m, base frame) at motor angles ``thetas`` (rad).
+
+    Shape (m, njoints, 3); the workspace the camera frames.
+    """
+    import pinocchio as pin
+
+    model = robot.pin_model
+    data = model.createData()
+    tool = model.getFrameId(robot.spec.tool_frame)
+    points = []
+    for theta in thetas:
+        pin.framesForwardKinematics(model, data, robot.T @ theta)
+        points.append([*(m.translation for m in data.oMi), data.oMf[tool].translation])
+    return np.array(points)
+
+
+def _draw_paths(viewer: meshcat.Visualizer, robots: Sequence[_Robot], height: float) -> None:
+    """Reference and actual wafer paths of every recording, and the target station."""
+    import meshcat.geometry as mg
+    import meshcat.transformations as tf
+
+    z = height + LINE_LIFT
+    for robot in robots:
+        rec = robot.rec
+        for name, xy, colour in (
+            ("reference_path", rec.wafer_ref, REFERENCE_COLOUR),
+            ("wafer_path", rec.wafer, robot.colour),
+        ):
+            points = np.column_stack([xy, np.full(len(xy), z)])
+            viewer[f"{robot.node}/{name}"].set_object(_line(points, colour))
+    target = robots[0].rec.wafer_ref[-1]
+    station = viewer[f"{ROOT}/target"]
+    material = mg.MeshLambertMaterial(color=_rgb(TARGET_COLOUR), opacity=TARGET_OPACITY)
+    station.set_object(mg.Cylinder(0.002, TARGET_RADIUS), material)
+    upright = tf.rotation_matrix(math.pi / 2, [1, 0, 0])  # three.js cylinders lie along y
+    station.set_transform(tf.translation_matrix([target[0], target[1], height - 0.004]) @ upright)
+
+
+def _set_camera(viewer: meshcat.Visualizer, points: np.ndarray) -> None:
+    """Centre the workspace spanned by ``points`` (m, base frame) in the view and frame it.
+
+    The orbit controls look at the world origin whatever ``/Cameras/default`` says, so the
+    drawing, grid and axes are shifted by −centre and the camera placed at an offset from there.
+    """
+    import meshcat.transformations as tf
+
+    low, high = points.min(axis=0), points.max(axis=0)
+    centre = (low + high) / 2
+    centre[2] = 0.0
+    radius = float(np.linalg.norm(high - low)) / 2 + TARGET_RADIUS
+    shift = tf.translation_matrix(-centre)
+    for node in (ROOT, "/Grid", "/Axes"):
+        viewer[node].set_transform(shift)
+    direction = np.array(CAMERA_DIRECTION) / np.linalg.norm(CAMERA_DIRECTION)
+    x, y, z = direction * CAMERA_DISTANCE * radius
+    # The camera sits in /Cameras/default/rotated, turned +90° about x (three.js is y-up).
+    viewer["/Cameras/default/rotated/<object>"].set_property("position", [float(x), float(z), float(-y)])
+
+
+def publish(
+    viewer: meshcat.Visualizer,
+    recordings: Sequence[Recording],
+    *,
+    speed: float = 1.0,
+    fps: int = 60,
+    exaggerate: float = 1.0,
+) -> meshcat.animation.Animation:
+    """Draw the recordings in ``viewer`` and send their motion as a Meshcat animation.
+
+    Replaces whatever an earlier call drew under ``viewer[ROOT]``.
+
+    Parameters
+    ----------
+    viewer : meshcat.Visualizer
+        Where to draw.
+    recordings : sequence of Recording
+        From :func:`read_recordings` (one robot).
+    speed : float
+        Simulated seconds per second of playback (1 = real time).
+    fps : int
+        Animation frames per second of playback.
+    exaggerate : float
+        Magnification K of the flexible deflection θ_link − θ_rotor (1 = true, 0 = rigid arm).
+
+    Returns
+    -------
+    meshcat.animation.Animation
+        The animation sent; frame k shows simulated time ``frame_times(...)[k]``.
+    """
+    from meshcat.animation import Animation
+
+    _check_options(speed, fps, exaggerate)
+    viewer[ROOT].delete()
+    robots = [_Robot(viewer, rec, i) for i, rec in enumerate(recordings)]
+    times = frame_times(recordings, speed, fps)
+    shown = [r.rec.display_at(times, exaggerate) for r in robots]
+    rotor = [r.rec.rotor_at(times) for r in robots]
+    points = np.concatenate([_points(r.rec.robot, theta) for r, theta in zip(robots, shown, strict=True)])
+    _draw_paths(viewer, robots, height=float(points[0, -1, 2]))
+    _set_camera(viewer, points.reshape(-1, 3))
+    animation = Animation(default_framerate=fps)
+    for robot, theta, theta_rotor in zip(robots, shown, rotor, strict=True):
+        robot.pose(viewer, theta[0], theta_rotor[0])  # the still scene, before the animation runs
+        for k in range(len(times)):
+            with animation.at_frame(viewer, k) as frame:
+                robot.pose(frame, theta[k], theta_rotor[k])
+    viewer.set_animation(animation)
+    return animation
+
+
+# --------------------------------------------------------------------------- viewers
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Meshcat prints its URL on stdout when it connects: keep it for the caller to show."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
+
+
+def _check_server(zmq_url: str) -> None:
+    """InputError unless a Meshcat server answers at ``zmq_url`` (meshcat itself would hang)."""
+    import zmq
+
+    socket = zmq.Context.instance().socket(zmq.REQ)
+    socket.setsockopt(zmq.LINGER, 0)
+    socket.setsockopt(zmq.RCVTIMEO, SERVER_TIMEOUT_MS)
+    try:
+        socket.connect(zmq_url)
+        socket.send(b"url")
+        socket.recv()
+    except zmq.ZMQError as exc:
+        raise InputError(f"--zmq-url: no Meshcat server answers at {zmq_url!r} ({exc})") from None
+    finally:
+        socket.close()
+
+
+def open_viewer(zmq_url: str | None = None) -> meshcat.Visualizer:
+    """A Meshcat visualizer: a new server (it lives as long as Python) or the one at ``zmq_url``."""
+    import meshcat
+
+    if zmq_url is not None:
+        _check_server(zmq_url)
+    with _quiet():
+        return meshcat.Visualizer(zmq_url=zmq_url)
+
+
+def close_viewer(viewer: meshcat.Visualizer) -> None:
+    """Disconnect from the server and stop it if this process started it."""
+    window = viewer.window
+    window.zmq_socket.close(linger=0)
+    if window.server_proc is not None:
+        window.server_proc.kill()
+        window.server_proc.wait()
+
+
+def _paths(result_dirs: str | os.PathLike[str] | Sequence[str | os.PathLike[str]]) -> list[Path]:
+    if isinstance(result_dirs, (str, os.PathLike)):
+        return [Path(result_dirs)]
+    return [Path(p) for p in result_dirs]
+
+
+def play(
+    result_dirs: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    viewer: meshcat.Visualizer | None = None,
+    *,
+    speed: float = 1.0,
+    fps: int = 60,
+    exaggerate: float = 1.0,
+    zmq_url: str | None = None,
+) -> meshcat.Visualizer:
+    """Play result folders in a Meshcat visualizer (for notebooks and scripts).
+
+    Parameters
+    ----------
+    result_dirs : path or sequence of paths
+        Result folders of one robot; the first is drawn solid, the others ghosted.
+    viewer : meshcat.Visualizer, optional
+        Where to draw; default :func:`open_viewer` (``zmq_url``).
+    speed, fps, exaggerate
+        See :func:`publish`.
+    zmq_url : str, optional
+        A running Meshcat server to use when ``viewer`` is not given.
+
+    Returns
+    -------
+    meshcat.Visualizer
+        The viewer; ``viewer.url()`` is the page to open.
+    """
+    _check_options(speed, fps, exaggerate)
+    recordings = read_recordings(_paths(result_dirs))
+    if viewer is None:
+        viewer = open_viewer(zmq_url)
+    publish(viewer, recordings, speed=speed, fps=fps, exaggerate=exaggerate)
+    return viewer
+
+
+def write_html(
+    result_dirs: list[Path],
+    html: Path,
+    *,
+    speed: float = 1.0,
+    fps: int = 60,
+    exaggerate: float = 1.0,
+    zmq_url: str | None = None,
+) -> Path:
+    """Write one self-contained HTML file (about 1 MB) that plays the results offline.
+
+    The file is written to a temporary name and renamed. Parameters as :func:`play`; a
+    temporary Meshcat server is started (and stopped) unless ``zmq_url`` names a running one,
+    whose scene then shows the results too.
+
+    Returns
+    -------
+    Path
+        ``html``.
+    """
+    from ddrobot.atomic import atomic_write_text
+
+    _check_options(speed, fps, exaggerate)
+    recordings = read_recordings(_paths(result_dirs))
+    viewer = open_viewer(zmq_url)
+    try:
+        publish(viewer, recordings, speed=speed, fps=fps, exaggerate=exaggerate)
+        text = viewer.static_html()
+    finally:
+        close_viewer(viewer)
+    return atomic_write_text(html, text)
+
+
+# --------------------------------------------------------------------------- command line
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _cmd_play(args: argparse.Namespace) -> int:
+    options = {"speed": args.speed, "fps": args.fps, "exaggerate": args.exaggerate, "zmq_url": args.zmq_url}
+    if args.html is not None:
+        print(f"playback  {write_html(args.results, Path(args.html), **options)}")
+        return 0
+    viewer = play(args.results, **options)
+    print(f"meshcat   {viewer.url()}", flush=True)
+    if viewer.window.server_proc is None:
+        return 0  # the running server keeps the scene
+    print("serving; press Ctrl-C to stop", flush=True)
+    signal.signal(signal.SIGTERM, _interrupt)  # stop the server on `kill` too, not only on Ctrl-C
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        close_viewer(viewer)
+
+
+def add_cli(sub: argparse._SubParsersAction) -> None:
+    """Add ``ddrobot play`` to the CLI's subparsers."""
+    p = sub.add_parser(
+        "play",
+        help="play results in Meshcat (browser) or write an offline HTML file",
+        description="Play result folders as a Meshcat animation: the first result solid, the others "
+        "ghosted; the robot is shown on its link side, a skeleton follows the rotors.",
+    )
+    p.add_argument("results", nargs="+", metavar="RESULT_DIR", help="result folders of one robot")
+    p.add_argument("--html", metavar="FILE", help="write a self-contained HTML file instead of serving")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second (default 1)")
+    p.add_argument("--fps", type=int, default=60, help="animation frames per second (default 60)")
+    p.add_argument(
+        "--exaggerate",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="magnify the flexible deflection (link side − rotor) K times (default 1: true)",
+    )
+    p.add_argument(
+        "--zmq-url",
+        metavar="URL",
+        help="use a running meshcat-server (e.g. tcp://127.0.0.1:6000) and return at once",
+    )
+    p.set_defaults(func=_cmd_play)

@@ -90,9 +90,7 @@ class DiscreteSystem:
         if Ad.shape[2] != nx or Bd.shape[1] != nx or Cd.shape[2] != nx or Dd.shape[1:] != (ny, nu):
             shapes = ", ".join(f"{k}: {a.shape}" for k, a in zip("ABCD", mats, strict=True))
             raise ValueError(f"DiscreteSystem: inconsistent matrix shapes ({shapes})")
-        stacked = np.concatenate(
-            (np.concatenate((Ad, Bd), axis=2), np.concatenate((Cd, Dd), axis=2)), axis=1
-        )
+        stacked = np.concatenate((np.concatenate((Ad, Bd), axis=2), np.concatenate((Cd, Dd), axis=2)), axis=1)
         values = {"Ad": Ad, "Bd": Bd, "Cd": Cd, "Dd": Dd, "_S": stacked}
         for key, value in values.items():
             object.__setattr__(self, key, _frozen(value))
@@ -274,9 +272,7 @@ def connect(
             raise ValueError(f"connect: sampling periods differ ({block.dt} s and {dt} s)")
         wiring = np.asarray(wiring, dtype=float)
         if wiring.shape != (block.nu, sig_x.shape[1]):
-            raise ValueError(
-                f"connect: wiring of shape {wiring.shape}, needed {(block.nu, sig_x.shape[1])}"
-            )
+            raise ValueError(f"connect: wiring of shape {wiring.shape}, needed {(block.nu, sig_x.shape[1])}")
         select = np.zeros((block.nx, nx_total))
         select[:, offset : offset + block.nx] = np.eye(block.nx)
         in_x, in_u = wiring @ sig_x, wiring @ sig_u

@@ -57,9 +57,7 @@ class DisturbanceObserver:
         """Estimate d (rad/s², shape (n,)) from the feedback velocity (rad/s) and previous v."""
         return self.discrete.step(state, velocity, v_prev)[:, 0]
 
-    def run(
-        self, velocity: ArrayLike, v_prev: ArrayLike, state: LTIState | None = None
-    ) -> np.ndarray:
+    def run(self, velocity: ArrayLike, v_prev: ArrayLike, state: LTIState | None = None) -> np.ndarray:
         """Estimate d from logged arrays (N, n); ``state`` defaults to ``reset(velocity[0])``."""
         velocity = np.asarray(velocity, dtype=float)
         state = self.reset(velocity[0]) if state is None else state

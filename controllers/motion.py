@@ -175,8 +175,6 @@ class MotionController:
     ) -> MotionOutput:
         """Replay logged arrays (N, n) through ``step``; ``state`` defaults to
         ``reset(dtheta_s[0])``."""
-        series = [
-            np.asarray(s, dtype=float) for s in (theta, dtheta_s, theta_r, dtheta_r, ddtheta_r)
-        ]
+        series = [np.asarray(s, dtype=float) for s in (theta, dtheta_s, theta_r, dtheta_r, ddtheta_r)]
         state = self.reset(series[1][0]) if state is None else state
         return replay(self.step, state, series)

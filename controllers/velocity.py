@@ -144,9 +144,7 @@ class VelocityEstimator:
         acceleration ``v_prev`` (rad/s²) the motion controller commanded on the previous tick."""
         return self._estimates(self.discrete.step(state, theta, v_prev))
 
-    def run(
-        self, theta: ArrayLike, v_prev: ArrayLike, state: LTIState | None = None
-    ) -> VelocityEstimates:
+    def run(self, theta: ArrayLike, v_prev: ArrayLike, state: LTIState | None = None) -> VelocityEstimates:
         """Estimate offline from logged ``theta`` and ``v_prev`` (N, n): fields of shape (N, n).
 
         ``state`` defaults to ``reset(theta[0])``.
@@ -157,6 +155,4 @@ class VelocityEstimator:
 
     def _estimates(self, y: np.ndarray) -> VelocityEstimates:
         notch = y[..., 4] if self.notch is not None else np.full(y.shape[:-1], np.nan)
-        return VelocityEstimates(
-            y[..., 0], y[..., 1], y[..., 2], y[..., 3], notch, y[..., self._select]
-        )
+        return VelocityEstimates(y[..., 0], y[..., 1], y[..., 2], y[..., 3], notch, y[..., self._select])

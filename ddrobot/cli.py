@@ -156,7 +156,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
-    from ddrobot import playback
+    from ddrobot import playback, sweep
 
     parser = _Parser(prog="ddrobot", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -198,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     # Commands defined in their own modules: each module's add_cli(sub) adds its subparser.
     # (play: ddrobot.playback; sweep: ddrobot.sweep)
     playback.add_cli(sub)
+    sweep.add_cli(sub)
     return parser
 
 

@@ -22,12 +22,13 @@ ROBUST_PAYLOADS = (0.0, 0.058, 0.5)  # kg, unknown to the controller
 ROBUST_FLEX_HZ = (15.0, 22.0, 35.0)
 WAFER_DISK_RADIUS = 0.1  # m: a payload's inertia is that of a 200 mm disk of its mass
 ROTATIONAL = {"kind": "rotational", "radius": 0.45, "direction_start": 0.0, "direction_end": math.pi / 2}
-# A first search on PD {4, 8, 12} x DOB {0, 2.5, 5} x cutoff {15, 30, 60} Hz put both baselines'
-# optimum on its edge (PD 12, DOB 0, cutoff 60), so the grid reaches past it.
+# Earlier searches put both baselines' optimum on the grid's edge (PD 12 Hz of {4, 8, 12}, then
+# PD 20 Hz of {8, 12, 16, 20}; DOB 0; cutoff 60 Hz of {15, 30, 60}, then of {30, 60, 120}); probes at
+# PD 28 and 40 Hz were worse (cutoff 60 Hz) or saturated (120 Hz). This grid brackets the optimum.
 FAIR_GRID = {
-    "controller.pd.bandwidth_hz": [8.0, 12.0, 16.0, 20.0],
+    "controller.pd.bandwidth_hz": [12.0, 16.0, 20.0, 24.0],
     "controller.dob.bandwidth_hz": [0.0, 2.5],
-    "controller.filter.cutoff_hz": [30.0, 60.0, 120.0],
+    "controller.filter.cutoff_hz": [40.0, 60.0, 80.0],
 }
 
 

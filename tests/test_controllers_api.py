@@ -57,10 +57,7 @@ def blocks():
 
 
 def test_import_pulls_in_neither_pinocchio_nor_ddrobot():
-    code = (
-        "import controllers, sys; "
-        "assert 'pinocchio' not in sys.modules and 'ddrobot' not in sys.modules"
-    )
+    code = "import controllers, sys; assert 'pinocchio' not in sys.modules and 'ddrobot' not in sys.modules"
     result = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT.parent, capture_output=True, text=True, check=False
     )
@@ -115,9 +112,7 @@ def run_and_step(name):
     return offline, online
 
 
-@pytest.mark.parametrize(
-    "name", ["observer", "lowpass", "notch", "derivative", "dob", "estimator", "motion"]
-)
+@pytest.mark.parametrize("name", ["observer", "lowpass", "notch", "derivative", "dob", "estimator", "motion"])
 def test_offline_run_equals_stepping(name):
     offline, online = run_and_step(name)
     if isinstance(offline, tuple):

@@ -82,9 +82,7 @@ def test_reset_starts_with_a_zero_estimate_at_a_constant_velocity():
     dob = DisturbanceObserver(WQ, DT)
     state = dob.reset([0.7, -0.2])
     for _ in range(5):
-        np.testing.assert_allclose(
-            dob.step(state, np.array([0.7, -0.2]), np.zeros(2)), 0.0, atol=1e-12
-        )
+        np.testing.assert_allclose(dob.step(state, np.array([0.7, -0.2]), np.zeros(2)), 0.0, atol=1e-12)
 
 
 def test_negative_bandwidth_is_rejected():

@@ -67,18 +67,12 @@ def simulate_regulation(controller, mass, theta0, steps=400):
 
 def test_coupled_inertia_is_decoupled():
     gains = Gains.from_bandwidth(WN, 1.0)
-    coupled = simulate_regulation(
-        MotionController(ConstantInertia(COUPLED), gains), COUPLED, [0.01, 0.0]
-    )
-    unit = simulate_regulation(
-        MotionController(ConstantInertia(np.eye(2)), gains), np.eye(2), [0.01, 0.0]
-    )
+    coupled = simulate_regulation(MotionController(ConstantInertia(COUPLED), gains), COUPLED, [0.01, 0.0])
+    unit = simulate_regulation(MotionController(ConstantInertia(np.eye(2)), gains), np.eye(2), [0.01, 0.0])
     np.testing.assert_allclose(coupled[:, 1], 0.0, atol=1e-15)  # motor 2 never feels motor 1
     np.testing.assert_allclose(coupled, unit, rtol=1e-9, atol=1e-15)
     # a plain PD on the coupled plant (model = identity) does disturb motor 2
-    plain = simulate_regulation(
-        MotionController(ConstantInertia(np.eye(2)), gains), COUPLED, [0.01, 0.0]
-    )
+    plain = simulate_regulation(MotionController(ConstantInertia(np.eye(2)), gains), COUPLED, [0.01, 0.0])
     assert np.abs(plain[:, 1]).max() > 1e-4
 
 

@@ -122,7 +122,5 @@ def test_unknown_feedback_names_the_allowed_variants():
 
 
 def test_blocks_must_share_the_sampling_period():
-    with pytest.raises(
-        ValueError, match=r"lowpass.dt must equal observer.dt = 0.0005 s, got 0.001"
-    ):
+    with pytest.raises(ValueError, match=r"lowpass.dt must equal observer.dt = 0.0005 s, got 0.001"):
         VelocityEstimator(OBSERVER, LowPassFilter(2 * np.pi * 20, 0.7, 1e-3))

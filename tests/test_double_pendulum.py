@@ -37,8 +37,13 @@ TOL = dict(rtol=1e-9, atol=1e-9)
 
 
 def _robots_dir() -> Path:
-    return Path(str(importlib.metadata.distribution("example-robot-data").locate_file(
-        "cmeel.prefix/share/example-robot-data/robots")))
+    return Path(
+        str(
+            importlib.metadata.distribution("example-robot-data").locate_file(
+                "cmeel.prefix/share/example-robot-data/robots"
+            )
+        )
+    )
 
 
 ROBOTS = _robots_dir()
@@ -80,9 +85,18 @@ def parse_double_pendulum(path):
     s1 = complex(com1[1], com1[2])
     s2 = complex(com2[1], com2[2])
     dd = complex(d[1], d[2])
-    return dict(m1=m1, m2=m2, I1=i1, I2=i2,
-                lc1=abs(s1), a1=np.angle(s1), l1=abs(dd), ad=np.angle(dd),
-                lc2=abs(s2), a2=np.angle(s2))
+    return dict(
+        m1=m1,
+        m2=m2,
+        I1=i1,
+        I2=i2,
+        lc1=abs(s1),
+        a1=np.angle(s1),
+        l1=abs(dd),
+        ad=np.angle(dd),
+        lc2=abs(s2),
+        a2=np.angle(s2),
+    )
 
 
 P = parse_double_pendulum(DP_URDF)
@@ -91,8 +105,12 @@ P = parse_double_pendulum(DP_URDF)
 def ref_M(q, p=P):
     phi = q[1] + p["a2"] - p["ad"]
     c = np.cos(phi)
-    m11 = (p["I1"] + p["m1"] * p["lc1"] ** 2 + p["I2"]
-           + p["m2"] * (p["l1"] ** 2 + p["lc2"] ** 2 + 2 * p["l1"] * p["lc2"] * c))
+    m11 = (
+        p["I1"]
+        + p["m1"] * p["lc1"] ** 2
+        + p["I2"]
+        + p["m2"] * (p["l1"] ** 2 + p["lc2"] ** 2 + 2 * p["l1"] * p["lc2"] * c)
+    )
     m12 = p["I2"] + p["m2"] * (p["lc2"] ** 2 + p["l1"] * p["lc2"] * c)
     m22 = p["I2"] + p["m2"] * p["lc2"] ** 2
     return np.array([[m11, m12], [m12, m22]])
@@ -106,8 +124,7 @@ def ref_h(q, dq, p=P):
 
 def ref_g(q, p=P):
     g2 = G0 * p["m2"] * p["lc2"] * np.cos(q[0] + q[1] + p["a2"])
-    g1 = G0 * (p["m1"] * p["lc1"] * np.cos(q[0] + p["a1"])
-               + p["m2"] * p["l1"] * np.cos(q[0] + p["ad"])) + g2
+    g1 = G0 * (p["m1"] * p["lc1"] * np.cos(q[0] + p["a1"]) + p["m2"] * p["l1"] * np.cos(q[0] + p["ad"])) + g2
     return np.array([g1, g2])
 
 
@@ -120,8 +137,7 @@ def dp():
 def samples():
     rng = np.random.default_rng(424242)
     n = 20
-    return (rng.uniform(-np.pi, np.pi, (n, 2)), rng.uniform(-4, 4, (n, 2)),
-            rng.uniform(-30, 30, (n, 2)))
+    return (rng.uniform(-np.pi, np.pi, (n, 2)), rng.uniform(-4, 4, (n, 2)), rng.uniform(-30, 30, (n, 2)))
 
 
 def test_parsed_parameters_plausible():
@@ -137,8 +153,9 @@ def test_reference_self_consistent(samples):
     """The textbook h equals Christoffel symbols of the textbook M (finite differences)."""
     eps = 1e-6
     for q, dq in zip(samples[0], samples[1], strict=True):
-        dM = np.stack([(ref_M(q + eps * e) - ref_M(q - eps * e)) / (2 * eps) for e in np.eye(2)],
-                      axis=2)  # dM[i, j, k] = ∂M_ij/∂q_k
+        dM = np.stack(
+            [(ref_M(q + eps * e) - ref_M(q - eps * e)) / (2 * eps) for e in np.eye(2)], axis=2
+        )  # dM[i, j, k] = ∂M_ij/∂q_k
         G = 0.5 * (dM + dM.transpose(0, 2, 1) - dM.transpose(2, 0, 1))
         np.testing.assert_allclose(ref_h(q, dq), np.einsum("ijk,j,k->i", G, dq, dq), atol=1e-8)
 
@@ -152,8 +169,7 @@ def test_double_pendulum_mass_matrix(dp, samples):
 
 def test_double_pendulum_bias(dp, samples):
     for q, dq in zip(samples[0], samples[1], strict=True):
-        np.testing.assert_allclose(np.asarray(dp.bias(q, dq)), ref_h(q, dq), **TOL,
-                                   err_msg=f"q={q} dq={dq}")
+        np.testing.assert_allclose(np.asarray(dp.bias(q, dq)), ref_h(q, dq), **TOL, err_msg=f"q={q} dq={dq}")
 
 
 def test_double_pendulum_gravity(dp, samples):
@@ -164,16 +180,13 @@ def test_double_pendulum_gravity(dp, samples):
 def test_double_pendulum_inverse_forward(dp, samples):
     for q, dq, ddq in zip(*samples, strict=True):
         tau = np.asarray(dp.inverse_dynamics(q, dq, ddq))
-        np.testing.assert_allclose(tau, ref_M(q) @ ddq + ref_h(q, dq) + ref_g(q),
-                                   rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.asarray(dp.forward_dynamics(q, dq, tau)), ddq,
-                                   rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(tau, ref_M(q) @ ddq + ref_h(q, dq) + ref_g(q), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(dp.forward_dynamics(q, dq, tau)), ddq, rtol=1e-9, atol=1e-8)
 
 
 def test_double_pendulum_rotor_inertia_on_joint_diagonal(samples):
     rot = [0.01, 0.02]
-    m = RobotModel.from_urdf(str(DP_URDF), drive="relative", package_dirs=[str(SHARE)],
-                             rotor_inertia=rot)
+    m = RobotModel.from_urdf(str(DP_URDF), drive="relative", package_dirs=[str(SHARE)], rotor_inertia=rot)
     for q, dq in zip(samples[0][:5], samples[1][:5], strict=True):
         np.testing.assert_allclose(np.asarray(m.mass_matrix(q)), ref_M(q) + np.diag(rot), **TOL)
         np.testing.assert_allclose(np.asarray(m.bias(q, dq)), ref_h(q, dq), **TOL)
@@ -211,17 +224,18 @@ def test_ur5_mass_matrix_spd_and_dynamics(ur5, ur5_pin):
         np.testing.assert_allclose(M, M.T, rtol=0, atol=1e-14)
         assert np.linalg.eigvalsh(M).min() > 0
         tau = np.asarray(ur5.inverse_dynamics(q, dq, ddq))
-        np.testing.assert_allclose(np.asarray(ur5.forward_dynamics(q, dq, tau)), ddq,
-                                   rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(np.asarray(ur5.forward_dynamics(q, dq, tau)), ddq, rtol=1e-8, atol=1e-8)
         # against Pinocchio called directly (independent of ddrobot's wiring)
         Mp = pin.crba(model, data, q)
         Mp = np.triu(Mp) + np.triu(Mp, 1).T
         np.testing.assert_allclose(M, Mp, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(tau, pin.rnea(model, data, q, dq, ddq), rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.asarray(ur5.gravity(q)),
-                                   pin.computeGeneralizedGravity(model, data, q),
-                                   rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(ur5.gravity(q)), pin.computeGeneralizedGravity(model, data, q), rtol=1e-9, atol=1e-9
+        )
         np.testing.assert_allclose(
             np.asarray(ur5.bias(q, dq)),
-            pin.nonLinearEffects(model, data, q, dq)
-            - pin.computeGeneralizedGravity(model, data, q), rtol=1e-9, atol=1e-9)
+            pin.nonLinearEffects(model, data, q, dq) - pin.computeGeneralizedGravity(model, data, q),
+            rtol=1e-9,
+            atol=1e-9,
+        )

@@ -101,9 +101,16 @@ def ref_coefficients(theta, payload):
     G = ref_christoffel(theta, payload)
     M = ref_mass_matrix(theta, payload)
     return {
-        "M11": M[0, 0], "M12": M[0, 1], "M21": M[1, 0], "M22": M[1, 1],
-        "D111": G[0, 0, 0], "D122": G[0, 1, 1], "D112": 2 * G[0, 0, 1],
-        "D211": G[1, 0, 0], "D222": G[1, 1, 1], "D212": 2 * G[1, 0, 1],
+        "M11": M[0, 0],
+        "M12": M[0, 1],
+        "M21": M[1, 0],
+        "M22": M[1, 1],
+        "D111": G[0, 0, 0],
+        "D122": G[0, 1, 1],
+        "D112": 2 * G[0, 0, 1],
+        "D211": G[1, 0, 0],
+        "D222": G[1, 1, 1],
+        "D212": 2 * G[1, 0, 1],
     }
 
 
@@ -123,8 +130,7 @@ def ref_wafer_position(theta):
 def ref_jacobian(theta):
     t1, t2 = theta
     p3 = (t1 + t2) / 2
-    return np.column_stack([L1 * _eperp(t1) + L3 / 2 * _eperp(p3),
-                            L2 * _eperp(t2) + L3 / 2 * _eperp(p3)])
+    return np.column_stack([L1 * _eperp(t1) + L3 / 2 * _eperp(p3), L2 * _eperp(t2) + L3 / 2 * _eperp(p3)])
 
 
 def _numeric_sum_mass_matrix(theta, payload):
@@ -140,8 +146,7 @@ def _numeric_sum_mass_matrix(theta, payload):
     ]
     M = np.diag(J_ROTOR).astype(float)
     for m, A, B, C, inertia, jphi in bodies:
-        J = np.column_stack([A * _eperp(t1) + C / 2 * _eperp(p3),
-                             B * _eperp(t2) + C / 2 * _eperp(p3)])
+        J = np.column_stack([A * _eperp(t1) + C / 2 * _eperp(p3), B * _eperp(t2) + C / 2 * _eperp(p3)])
         jp = np.array(jphi)[None, :]
         M += m * J.T @ J + inertia * jp.T @ jp
     return M
@@ -155,8 +160,7 @@ def models():
         if name == "default":
             out[name] = RobotModel.from_urdf()
         else:
-            out[name] = RobotModel.from_urdf(
-                payload=Payload(mass=mass, inertia=inertia, offset=offset))
+            out[name] = RobotModel.from_urdf(payload=Payload(mass=mass, inertia=inertia, offset=offset))
     return out
 
 
@@ -176,11 +180,13 @@ def test_reference_self_consistent(name, samples):
     pl = PAYLOADS[name]
     eps = 1e-6
     for th in samples[0]:
-        np.testing.assert_allclose(ref_mass_matrix(th, pl), _numeric_sum_mass_matrix(th, pl),
-                                   rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(
+            ref_mass_matrix(th, pl), _numeric_sum_mass_matrix(th, pl), rtol=1e-13, atol=1e-14
+        )
         # θ ± (ε/2, −ε/2) moves δ by ±ε
-        dp = (ref_mass_matrix(th + [eps / 2, -eps / 2], pl)
-              - ref_mass_matrix(th - [eps / 2, -eps / 2], pl)) / (2 * eps)
+        dp = (
+            ref_mass_matrix(th + [eps / 2, -eps / 2], pl) - ref_mass_matrix(th - [eps / 2, -eps / 2], pl)
+        ) / (2 * eps)
         np.testing.assert_allclose(ref_dM_ddelta(th, pl), dp, atol=1e-8)
 
 
@@ -191,8 +197,7 @@ def test_mass_matrix_matches_closed_form(name, models, samples):
     for th in samples[0]:
         M = np.asarray(m.mass_matrix(th))
         assert M.shape == (2, 2)
-        np.testing.assert_allclose(M, ref_mass_matrix(th, pl), **TOL,
-                                   err_msg=f"payload={name} theta={th}")
+        np.testing.assert_allclose(M, ref_mass_matrix(th, pl), **TOL, err_msg=f"payload={name} theta={th}")
 
 
 @pytest.mark.parametrize("name", list(PAYLOADS))
@@ -201,8 +206,9 @@ def test_bias_matches_closed_form(name, models, samples):
     for th, dth in zip(samples[0], samples[1], strict=True):
         h = np.asarray(m.bias(th, dth))
         assert h.shape == (2,)
-        np.testing.assert_allclose(h, ref_bias(th, dth, pl), **TOL,
-                                   err_msg=f"payload={name} theta={th} dtheta={dth}")
+        np.testing.assert_allclose(
+            h, ref_bias(th, dth, pl), **TOL, err_msg=f"payload={name} theta={th} dtheta={dth}"
+        )
 
 
 @pytest.mark.parametrize("name", list(PAYLOADS))
@@ -213,8 +219,7 @@ def test_coefficients_match_closed_form(name, models, samples):
         ref = ref_coefficients(th, pl)
         assert set(ref) <= set(got), f"missing keys {set(ref) - set(got)}"
         for key, val in ref.items():
-            np.testing.assert_allclose(got[key], val, **TOL,
-                                       err_msg=f"{key} payload={name} theta={th}")
+            np.testing.assert_allclose(got[key], val, **TOL, err_msg=f"{key} payload={name} theta={th}")
 
 
 @pytest.mark.parametrize("name", list(PAYLOADS))
@@ -247,8 +252,7 @@ def test_forward_dynamics_matches_closed_form(models, samples):
     for th, dth in zip(samples[0], samples[1], strict=True):
         tau = rng.uniform(-5, 5, size=2)
         ref = np.linalg.solve(ref_mass_matrix(th, pl), tau - ref_bias(th, dth, pl))
-        np.testing.assert_allclose(np.asarray(m.forward_dynamics(th, dth, tau)), ref,
-                                   rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(m.forward_dynamics(th, dth, tau)), ref, rtol=1e-9, atol=1e-9)
 
 
 # ---------------------------------------------------------------- structural properties
@@ -258,8 +262,9 @@ def test_mass_matrix_depends_on_difference_only(name, models, samples):
     rng = np.random.default_rng(11)
     for th in samples[0]:
         shift = rng.uniform(-4.0, 4.0)
-        np.testing.assert_allclose(np.asarray(m.mass_matrix(th + shift)),
-                                   np.asarray(m.mass_matrix(th)), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(m.mass_matrix(th + shift)), np.asarray(m.mass_matrix(th)), rtol=0, atol=1e-12
+        )
         # and it does change with θ1 − θ2 (guards against a constant M)
     M_a = np.asarray(m.mass_matrix(np.array([0.3, -0.3])))
     M_b = np.asarray(m.mass_matrix(np.array([1.5, -1.5])))
@@ -280,8 +285,9 @@ def test_Mdot_minus_2C_skew_symmetric(name, models, samples):
     m = models[name]
     eps = 1e-6
     for th, dth in zip(samples[0], samples[1], strict=True):
-        Mdot = (np.asarray(m.mass_matrix(th + eps * dth))
-                - np.asarray(m.mass_matrix(th - eps * dth))) / (2 * eps)
+        Mdot = (np.asarray(m.mass_matrix(th + eps * dth)) - np.asarray(m.mass_matrix(th - eps * dth))) / (
+            2 * eps
+        )
         G = _christoffel_from_coefficients(m.coefficients(th))
         C = np.einsum("ijk,k->ij", G, dth)
         N = Mdot - 2 * C
@@ -303,8 +309,9 @@ def test_rotors_on_motor_diagonal(models):
 def test_wafer_position_closed_form(models, samples):
     m = models["default"]
     for th in samples[0]:
-        np.testing.assert_allclose(np.asarray(m.wafer_position(th)), ref_wafer_position(th),
-                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(m.wafer_position(th)), ref_wafer_position(th), rtol=0, atol=1e-12
+        )
 
 
 def test_radial_position_closed_form(models, samples):
@@ -329,15 +336,19 @@ def test_inverse_kinematics_round_trip_whole_stroke(models, direction):
     for r in np.linspace(0.2, 0.7, 50):
         th = np.asarray(m.inverse_kinematics(r, direction), dtype=float)
         beta = np.arccos((r - 0.36) / 0.5)
-        np.testing.assert_allclose(th, [direction + beta, direction - beta], rtol=0, atol=1e-10,
-                                   err_msg=f"r={r} direction={direction}")
+        np.testing.assert_allclose(
+            th,
+            [direction + beta, direction - beta],
+            rtol=0,
+            atol=1e-10,
+            err_msg=f"r={r} direction={direction}",
+        )
         b = (th[0] - th[1]) / 2
         assert 0.0 < b < np.pi
         r_back, d_back = m.radial_position(th)
         assert r_back == pytest.approx(r, abs=1e-10)
         assert d_back == pytest.approx(direction, abs=1e-10)
-        np.testing.assert_allclose(np.asarray(m.wafer_position(th)), r * _e(direction),
-                                   atol=1e-10)
+        np.testing.assert_allclose(np.asarray(m.wafer_position(th)), r * _e(direction), atol=1e-10)
         q2 = th[1] - th[0]  # relative elbow angle, never wrapped
         assert -2 * np.pi < q2 < 0
         if prev_q2 is not None:
@@ -384,13 +395,19 @@ def test_jacobian(models, samples):
     for th in samples[0]:
         J = np.asarray(m.jacobian(th))
         assert J.shape == (2, 2)
-        fd = np.column_stack([
-            (ref_wafer_position(th + eps * e) - ref_wafer_position(th - eps * e)) / (2 * eps)
-            for e in np.eye(2)])
+        fd = np.column_stack(
+            [
+                (ref_wafer_position(th + eps * e) - ref_wafer_position(th - eps * e)) / (2 * eps)
+                for e in np.eye(2)
+            ]
+        )
         np.testing.assert_allclose(J, fd, atol=1e-8)
-        fd_code = np.column_stack([
-            (np.asarray(m.wafer_position(th + eps * e))
-             - np.asarray(m.wafer_position(th - eps * e))) / (2 * eps)
-            for e in np.eye(2)])
+        fd_code = np.column_stack(
+            [
+                (np.asarray(m.wafer_position(th + eps * e)) - np.asarray(m.wafer_position(th - eps * e)))
+                / (2 * eps)
+                for e in np.eye(2)
+            ]
+        )
         np.testing.assert_allclose(J, fd_code, atol=1e-8)
         np.testing.assert_allclose(J, ref_jacobian(th), atol=1e-12)

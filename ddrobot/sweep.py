@@ -1,0 +1,516 @@
+"""Parameter sweeps on Dask: ``ddrobot sweep SPEC --out DIR`` and a notebook API (DESIGN.md §6b, §7, §8).
+
+Sweep spec (TOML)
+-----------------
+::
+
+    description = "what the sweep asks"       # optional, the summary's title
+    base = "paper_radial_move.toml"           # scenario file relative to the spec file, or an inline
+                                              # [base] table of scenario data; default: the paper's
+    repeats = 1                               # optional: n runs per point, sensor.seed = seed0 + i
+                                              # (seed0 = the base's sensor.seed)
+    [set]                                     # optional: fixed overrides applied to every case
+    "trajectory.settle_s" = 0.3
+    [grid]                                    # optional: cartesian product, one axis per key
+    "controller.feedback" = ["conventional", "model-correction"]
+    [zip]                                     # optional: parallel lists of equal length, one axis
+    "plant.payload.mass" = [0.0, 0.5, 1.0]    # that varies every key together (combined with
+    "plant.payload.inertia" = [0.0, 2.5e-3, 5e-3]   # [grid] by product)
+    [summary]                                 # optional: what summary.html shows
+    metrics = ["tracking_error_rms.m1"]       # table columns; the first one picks the best case
+    variants = ["controller.feedback"]        # axes drawn as separate lines/panels (default: the
+                                              # non-numeric axes); the rest are the plot's parameters
+
+Keys are scenario keys (DESIGN §6a). Every case is resolved and checked before anything runs.
+
+Output folder
+-------------
+``DIR/spec.toml``: the resolved spec (its base inlined; a valid spec giving the same case ids).
+``DIR/results/<case id>.parquet``: one row per finished case, written atomically as cases finish:
+``case_id`` (hash of the resolved scenario), one column per swept key, ``status`` (ok, diverged,
+failed), ``message``, ``wall_time_s`` (s), then every metric flattened (DESIGN §6b). An interrupt
+loses at most the cases in flight. A rerun skips the cases that finished ``ok`` or ``diverged`` and
+runs the rest (failed cases are retried); ``force=True`` reruns every case (after a code change: a
+case id hashes the scenario, not the code). ``DIR/summary.html``: plots and the best cases.
+
+Workers receive plain data only: the resolved scenario and the URDF text, and rebuild the models
+(a pickled mimic Pinocchio model crashes, DESIGN §2). Dask is imported only when a sweep runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ddrobot import scenario as sc
+from ddrobot.atomic import atomic_write, atomic_write_text
+from ddrobot.errors import InputError
+from ddrobot.urdf_io import read_urdf_text
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from distributed import Client
+
+SPEC, RESULTS, SUMMARY = "spec.toml", "results", "summary.html"
+SPEC_KEYS = ("description", "base", "repeats", "set", "grid", "zip", "summary")
+SUMMARY_KEYS = ("metrics", "variants")
+DEFAULT_METRICS = ("tracking_error_rms.m1", "tracking_error_rms.m2", "wafer_error_peak_m")
+FINISHED = ("ok", "diverged")  # statuses a rerun skips; "failed" cases are retried
+MODAL_METRICS = ("natural_frequencies_hz",)  # lists of modes, not of motors
+ROW_KEYS = ("case_id", "status", "message", "wall_time_s")
+SEED_KEY = "sensor.seed"
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One sweep dimension: a [grid] key, or the keys of [zip] varied together.
+
+    ``points[i]`` holds one value per key of ``keys``.
+    """
+
+    keys: tuple[str, ...]
+    points: tuple[tuple[Any, ...], ...]
+
+    @property
+    def name(self) -> str:
+        """The first key: the axis's column in plots."""
+        return self.keys[0]
+
+    @property
+    def numeric(self) -> bool:
+        """True when the axis's values (of its first key) are numbers: a plot parameter."""
+        return all(isinstance(p[0], int | float) and not isinstance(p[0], bool) for p in self.points)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One run of a sweep: its id, its swept values (column → value) and its resolved scenario."""
+
+    case_id: str
+    params: dict[str, Any]
+    scenario: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed sweep spec (see the module docstring for the TOML format)."""
+
+    base: dict[str, Any]
+    fixed: dict[str, Any]
+    axes: tuple[Axis, ...]
+    repeats: int = 1
+    metrics: tuple[str, ...] = DEFAULT_METRICS
+    variants: tuple[str, ...] = ()
+    description: str = ""
+
+    @property
+    def columns(self) -> list[str]:
+        """The swept scenario keys, in spec order (``sensor.seed`` too when repeats > 1)."""
+        keys = [k for axis in self.axes for k in axis.keys]
+        return keys + [SEED_KEY] if self.repeats > 1 else keys
+
+    @property
+    def parameter_axes(self) -> tuple[Axis, ...]:
+        """The axes plotted along x/y (the others are variants)."""
+        return tuple(a for a in self.axes if a.name not in self.variants)
+
+    def cases(self) -> list[Case]:
+        """Every case (grid × zip × repeats), resolved and checked; InputError on a bad value."""
+        seed0 = sc.get(sc.resolve(self.base, self.fixed), SEED_KEY)
+        cases: list[Case] = []
+        seen: dict[str, int] = {}
+        for combo in itertools.product(*(axis.points for axis in self.axes)):
+            overrides = dict(self.fixed)
+            for axis, point in zip(self.axes, combo, strict=True):
+                overrides.update(zip(axis.keys, point, strict=True))
+            for i in range(self.repeats):
+                if self.repeats > 1:
+                    overrides[SEED_KEY] = seed0 + i
+                scenario = sc.resolve(self.base, overrides)
+                case_id = sc.scenario_hash(scenario)
+                if case_id in seen:
+                    raise InputError(
+                        f"sweep: cases {seen[case_id] + 1} and {len(cases) + 1} are the same scenario "
+                        "(a value repeated in [grid] or [zip]?)"
+                    )
+                seen[case_id] = len(cases)
+                params = {k: _cell(sc.get(scenario, k)) for k in self.columns}
+                cases.append(Case(case_id, params, scenario))
+        return cases
+
+    def to_toml(self) -> str:
+        """The spec with its base inlined: a valid spec that gives the same case ids."""
+        import tomli_w
+
+        data: dict[str, Any] = {"description": self.description, "repeats": self.repeats, "base": self.base}
+        if self.fixed:
+            data["set"] = self.fixed
+        grid = {a.name: [p[0] for p in a.points] for a in self.axes if len(a.keys) == 1}
+        zipped = [a for a in self.axes if len(a.keys) > 1]
+        if grid:
+            data["grid"] = grid
+        if zipped:
+            data["zip"] = {k: [p[i] for p in zipped[0].points] for i, k in enumerate(zipped[0].keys)}
+        data["summary"] = {"metrics": list(self.metrics), "variants": list(self.variants)}
+        return tomli_w.dumps(data)
+
+
+def _cell(value: Any) -> Any:
+    """A table cell: scalars as they are, per-motor lists as JSON text."""
+    return json.dumps(value) if isinstance(value, list | dict) else value
+
+
+def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
+    table = data.get(name, {})
+    if not isinstance(table, dict):
+        raise InputError(f"sweep spec {name}: {table!r} is not allowed; it must be a table")
+    return table
+
+
+def _values(field: str, values: Any) -> list[Any]:
+    if not isinstance(values, list) or not values:
+        raise InputError(f"sweep spec {field}: {values!r} is not allowed; it must be a non-empty list")
+    return values
+
+
+def _base(base: Any, base_dir: Path) -> dict[str, Any]:
+    if base is None:
+        return sc.load()
+    if isinstance(base, str):
+        return sc.load(base_dir / base)
+    if isinstance(base, dict):
+        return sc.resolve(base, base_dir=base_dir)
+    raise InputError(f"sweep spec base: {base!r} is not allowed; a scenario file name or a table")
+
+
+def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> SweepSpec:
+    """A sweep spec from its data (the parsed TOML); a relative ``base`` is read from ``base_dir``."""
+    unknown = sorted(set(data) - set(SPEC_KEYS))
+    if unknown:
+        raise InputError(f"sweep spec {unknown[0]}: unknown key; allowed: {', '.join(SPEC_KEYS)}")
+    fixed, grid, zipped = _table(data, "set"), _table(data, "grid"), _table(data, "zip")
+    axes = [Axis((k,), tuple((v,) for v in _values(f"grid.{k}", vs))) for k, vs in grid.items()]
+    if zipped:
+        lists = {k: _values(f"zip.{k}", vs) for k, vs in zipped.items()}
+        lengths = {k: len(vs) for k, vs in lists.items()}
+        if len(set(lengths.values())) > 1:
+            raise InputError(f"sweep spec zip: the lists must have equal lengths, got {lengths}")
+        axes.append(Axis(tuple(lists), tuple(zip(*lists.values(), strict=True))))
+    for section, keys in (("grid", grid), ("zip", zipped)):
+        for key in keys:
+            if key in fixed or (section == "zip" and key in grid):
+                raise InputError(f"sweep spec {section}.{key}: the key is also in [set] or [grid]; use one")
+    repeats = data.get("repeats", 1)
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise InputError(f"sweep spec repeats: {repeats!r} is not allowed; a whole number ≥ 1")
+    if repeats > 1 and any(SEED_KEY in a.keys for a in axes):
+        raise InputError(f"sweep spec repeats: {SEED_KEY} is swept; repeats must be 1")
+    summary = _table(data, "summary")
+    bad = sorted(set(summary) - set(SUMMARY_KEYS))
+    if bad:
+        raise InputError(f"sweep spec summary.{bad[0]}: unknown key; allowed: {', '.join(SUMMARY_KEYS)}")
+    metrics = summary.get("metrics", list(DEFAULT_METRICS))
+    if not isinstance(metrics, list) or not metrics or not all(isinstance(m, str) for m in metrics):
+        raise InputError(f"sweep spec summary.metrics: {metrics!r} is not allowed; a list of metric names")
+    names = [a.name for a in axes]
+    variants = summary.get("variants", [a.name for a in axes if not a.numeric])
+    if not isinstance(variants, list) or any(v not in names for v in variants):
+        raise InputError(
+            f"sweep spec summary.variants: {variants!r} is not allowed; a list of swept keys "
+            f"({', '.join(names) or 'none swept'}; of [zip], its first key)"
+        )
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise InputError(f"sweep spec description: {description!r} is not allowed; it must be a string")
+    return SweepSpec(
+        base=_base(data.get("base"), Path(base_dir)),
+        fixed=dict(fixed),
+        axes=tuple(axes),
+        repeats=repeats,
+        metrics=tuple(metrics),
+        variants=tuple(variants),
+        description=description,
+    )
+
+
+def load_spec(spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec) -> SweepSpec:
+    """A sweep spec from a TOML file, a dict (paths relative to the working directory) or itself."""
+    if isinstance(spec, SweepSpec):
+        return spec
+    if isinstance(spec, dict):
+        return parse_spec(copy.deepcopy(spec))
+    path = Path(spec)
+    if not path.is_file():
+        raise InputError(f"sweep spec: file {str(path)!r} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"sweep spec {str(path)!r}: not valid TOML ({exc})") from None
+    return parse_spec(data, path.parent)
+
+
+# ----------------------------------------------------------------------------------- one case (worker)
+def flatten_metrics(metrics: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Metrics as table columns (DESIGN §6b): nested keys joined by dots, per-motor lists as .m1, .m2.
+
+    Lists of modes (``natural_frequencies_hz``) become .mode1, .mode2; null becomes NaN.
+    """
+    out: dict[str, Any] = {}
+    for key, value in metrics.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten_metrics(value, f"{name}."))
+        elif isinstance(value, list | tuple):
+            label = "mode" if name.startswith(MODAL_METRICS) else "m"
+            out.update({f"{name}.{label}{i}": _number(v) for i, v in enumerate(value, 1)})
+        else:
+            out[name] = _number(value)
+    return out
+
+
+def _number(value: Any) -> Any:
+    return math.nan if value is None else value
+
+
+def _error_text(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+def run_case(scenario: dict[str, Any], urdf_xml: str) -> dict[str, Any]:
+    """Simulate one case (on a worker): status, message, wall time (s) and flattened metrics.
+
+    A case that raises is reported as ``failed`` with the error; one that diverges as ``diverged``.
+    """
+    from ddrobot.simulation import simulate
+
+    t0 = time.perf_counter()
+    try:
+        metrics = simulate(scenario, urdf_xml=urdf_xml).metrics
+    except Exception as exc:  # a broken case is a result of the sweep, not the end of it
+        return {"status": "failed", "message": _error_text(exc), "wall_time_s": time.perf_counter() - t0}
+    diverged = bool(metrics["diverged"])
+    flat = flatten_metrics({k: v for k, v in metrics.items() if k != "wall_time_s"})
+    return {
+        "status": "diverged" if diverged else "ok",
+        "message": f"diverged at {metrics['diverged_at_s']:.4g} s" if diverged else "",
+        "wall_time_s": time.perf_counter() - t0,
+        "metrics": flat,
+    }
+
+
+# ----------------------------------------------------------------------------------------- results
+def _row_files(results: Path) -> dict[str, Path]:
+    return {p.stem: p for p in results.glob("*.parquet")} if results.is_dir() else {}
+
+
+def _finished(files: dict[str, Path]) -> set[str]:
+    """The case ids whose row says ok or diverged (a rerun skips them)."""
+    import pandas as pd
+
+    status = {c: pd.read_parquet(p, columns=["status"])["status"].iat[0] for c, p in files.items()}
+    return {c for c, s in status.items() if s in FINISHED}
+
+
+def _write_row(results: Path, case: Case, outcome: dict[str, Any]) -> None:
+    import pandas as pd
+
+    row = {"case_id": case.case_id, **case.params, **{k: outcome[k] for k in ROW_KEYS[1:]}}
+    frame = pd.DataFrame([{**row, **outcome.get("metrics", {})}])
+    atomic_write(results / f"{case.case_id}.parquet", lambda p: frame.to_parquet(p, index=False))
+
+
+def load_results(out: str | os.PathLike[str]) -> pd.DataFrame:
+    """The table of a sweep folder: one row per finished case of ``DIR/spec.toml``, in case order.
+
+    Rows left by cases an earlier version of the spec had are not included.
+    """
+    import pandas as pd
+
+    folder = Path(out)
+    if not (folder / SPEC).is_file():
+        raise InputError(f"sweep: {str(folder)!r} is not a sweep folder (no {SPEC})")
+    spec = load_spec(folder / SPEC)
+    files = _row_files(folder / RESULTS)
+    frames = [pd.read_parquet(files[c.case_id]) for c in spec.cases() if c.case_id in files]
+    if not frames:
+        return pd.DataFrame(columns=[ROW_KEYS[0], *spec.columns, *ROW_KEYS[1:]])
+    return pd.concat(frames, ignore_index=True)
+
+
+# ------------------------------------------------------------------------------------------ running
+@dataclass(frozen=True)
+class SweepRun:
+    """A finished sweep: its table, how many cases ran now and were skipped, and the run time (s)."""
+
+    table: pd.DataFrame
+    ran: int
+    skipped: int
+    elapsed_s: float
+    out: Path
+
+    def report(self) -> str:
+        """The lines the CLI prints at the end."""
+        counts = self.table["status"].value_counts()
+        status = ", ".join(f"{counts.get(s, 0)} {s}" for s in ("ok", "diverged", "failed"))
+        rate = f" in {self.elapsed_s:.1f} s ({self.ran / self.elapsed_s:.3g} cases/s)" if self.ran else ""
+        return (
+            f"{len(self.table)} cases: {self.ran} ran{rate}, {self.skipped} skipped as already done\n"
+            f"status of all cases: {status}\n"
+            f"results  {self.out / RESULTS}\nsummary  {self.out / SUMMARY}"
+        )
+
+
+@contextmanager
+def _client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
+    """A Dask client: of a running scheduler, or of an embedded LocalCluster of worker processes."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise InputError(f"--scheduler: cannot connect to {scheduler!r} ({exc})") from None
+        with client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    with (
+        LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+        yield client
+
+
+def _run_cases(cases: list[Case], results: Path, client: Client, total: int, progress: bool) -> float:
+    """Run ``cases`` on the cluster, writing each row as it arrives; returns the wall time, s."""
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    urdf = {p: read_urdf_text(p)[0] for p in {c.scenario["robot"]["urdf"] for c in cases}}
+    t0 = time.perf_counter()
+    futures = client.map(
+        run_case,
+        [c.scenario for c in cases],
+        [urdf[c.scenario["robot"]["urdf"]] for c in cases],
+        key=[f"ddrobot-case-{c.case_id}" for c in cases],
+    )
+    by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
+    pending = as_completed(futures)
+    del futures  # only `pending` holds the futures: each result is released once written
+    counts: Counter[str] = Counter()
+    bar = tqdm(total=total, initial=total - len(cases), unit="case", desc="sweep", disable=not progress)
+    with bar:
+        for future in pending:
+            case = by_key.pop(future.key)
+            if future.status == "cancelled":
+                raise RuntimeError(f"sweep: the cluster dropped case {case.case_id} (scheduler lost?); "
+                                   "rerun to resume")  # fmt: skip
+            if future.status == "finished":
+                outcome = future.result()
+            else:  # e.g. KilledWorker: the case crashed its worker every time it ran
+                outcome = {"status": "failed", "message": _error_text(future.exception()), "wall_time_s": 0.0}
+            _write_row(results, case, outcome)
+            counts[outcome["status"]] += 1
+            bar.set_postfix_str(f"diverged {counts['diverged']}, failed {counts['failed']}", refresh=False)
+            bar.update()
+    return time.perf_counter() - t0
+
+
+def execute(
+    spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec,
+    out: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> SweepRun:
+    """Run a sweep (resuming in ``out``), write its summary; the table and counts as a SweepRun.
+
+    Parameters
+    ----------
+    spec : path, dict or SweepSpec
+        The sweep spec (module docstring).
+    out : path
+        Output folder (``spec.toml``, ``results/``, ``summary.html``).
+    workers : int, optional
+        Worker processes of the embedded LocalCluster; default: the number of cores.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:port``) to use instead.
+    force : bool
+        Rerun the cases that already finished in ``out``.
+    progress : bool
+        Progress bar on stderr.
+    """
+    from ddrobot.sweep_report import write_summary
+
+    if workers is not None and scheduler is not None:
+        raise InputError("--workers: not allowed with --scheduler (the cluster has its own workers)")
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers: {workers} is not allowed; at least 1")
+    sweep = load_spec(spec)
+    cases = sweep.cases()
+    folder = Path(out)
+    results = folder / RESULTS
+    results.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(folder / SPEC, sweep.to_toml())
+    files = _row_files(results)
+    done = set() if force else _finished(files)
+    todo = [c for c in cases if c.case_id not in done]
+    elapsed = 0.0
+    if todo:
+        with _client(workers, scheduler) as client:
+            for case in todo:  # old rows (failed, or forced) go once the cluster is reachable
+                if case.case_id in files:
+                    files[case.case_id].unlink()
+            elapsed = _run_cases(todo, results, client, len(cases), progress)
+    table = load_results(folder)
+    write_summary(table, sweep, folder / SUMMARY)
+    return SweepRun(table, len(todo), len(cases) - len(todo), elapsed, folder)
+
+
+def run_sweep(
+    spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec,
+    out: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> pd.DataFrame:
+    """Run a sweep (see :func:`execute` for the parameters) and return its table (notebooks).
+
+    The embedded cluster spawns worker processes: a script calling this needs the usual
+    ``if __name__ == "__main__":`` guard (a notebook does not).
+    """
+    return execute(spec, out, workers=workers, scheduler=scheduler, force=force, progress=progress).table
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    run = execute(args.spec, args.out, workers=args.workers, scheduler=args.scheduler, force=args.force)
+    print(run.report())
+    return 0
+
+
+def add_cli(sub: argparse._SubParsersAction) -> None:
+    """Add ``ddrobot sweep SPEC --out DIR [--workers N] [--scheduler ADDRESS] [--force]``."""
+    p = sub.add_parser("sweep", help="run a parameter sweep on Dask (resumable)")
+    p.add_argument("spec", help="sweep spec TOML (see experiments/*_sweep.toml)")
+    p.add_argument("--out", required=True, help="output folder: spec.toml, results/, summary.html")
+    p.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, tcp://host:port")
+    p.add_argument("--force", action="store_true", help="rerun cases that already finished")
+    p.set_defaults(func=_cmd_sweep)

@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ddrobot.errors import InputError
+from ddrobot.errors import ClusterLost, InputError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -129,6 +129,38 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from ddrobot import scenario as sc
+    from ddrobot.analysis import analyze
+
+    summary = analyze(sc.load(args.scenario, list(args.set or [])), args.out)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(
+        f"linearized {summary['configuration']}; controller model / truth (M̂⁻¹M)_ii = "
+        + ", ".join(f"{r:.3f}" for r in summary["model_ratio"])
+    )
+    for name, loop in summary["loop"].items():
+        worst = loop["least_damped"][0] if loop["least_damped"] else None
+        mode = (
+            ""
+            if worst is None
+            else f"; least damped {worst['frequency_hz']:.1f} Hz, ζ = {worst['damping']:.3f}"
+        )
+        print(
+            f"{name:<17} {'stable' if loop['stable'] else 'UNSTABLE'} "
+            f"(max |z| = {loop['spectral_radius']:.5f}){mode}"
+        )
+    for name, marks in summary["estimators_with_model_error"].items():
+        at = marks["5_hz"]
+        print(
+            f"{name:<17} at 5 Hz: gain {at['gain_db'][0]:+.2f} dB, phase {at['phase_deg'][0]:+.1f}° (motor 1)"
+        )
+    print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from ddrobot.bench import run_bench
 
@@ -190,6 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true", help="skip the robustness grid and fair comparison")
     rep.set_defaults(func=_cmd_reproduce)
 
+    an = sub.add_parser("analyze", help="frequency-domain view of the estimators and the loop")
+    an.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's radial move)")
+    an.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
+    an.add_argument("--out", required=True, help="output folder")
+    an.add_argument("--json", action="store_true", help="print the summary as JSON")
+    an.set_defaults(func=_cmd_analyze)
+
     bench = sub.add_parser("bench", help="performance figures")
     bench.add_argument("--json", action="store_true", help="print JSON")
     bench.add_argument("--quick", action="store_true", help="skip the integrator comparison")
@@ -210,6 +249,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as exc:
         print(f"ddrobot: error: {exc}", file=sys.stderr)
         return 2
+    except ClusterLost as exc:
+        print(f"ddrobot: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("ddrobot: interrupted", file=sys.stderr)
         return 130

@@ -3,3 +3,7 @@
 
 class InputError(ValueError):
     """Bad user input: the message names the field, the value and what is allowed."""
+
+
+class ClusterLost(RuntimeError):
+    """The Dask cluster went away mid-run; the finished work is kept and a rerun resumes."""

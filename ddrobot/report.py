@@ -9,12 +9,13 @@ from pathlib import Path
 from typing import Any
 
 from ddrobot.atomic import atomic_write_text
+from ddrobot.metrics import ESTIMATES
 from ddrobot.reproduce import evaluate_claims
 from ddrobot.results import read_scenario
 
 CSS = """
 body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;color:#222;line-height:1.4}
-table{border-collapse:collapse;margin:1em 0;font-size:14px}
+table{border-collapse:collapse;margin:1em 0;font-size:13px;display:block;overflow-x:auto}
 td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
 th{background:#f3f3f3}td.l,th.l{text-align:left}
 .ok{color:#0a0;font-weight:bold}.fail{color:#c00;font-weight:bold}
@@ -46,7 +47,7 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def _claim_lines(claims: dict[str, Any]) -> str:
+def _claim_lines(claims: dict[str, Any], loops: dict[str, Any]) -> str:
     ti, sv = claims["tracking_improvement"], claims["synthetic_vs_best_other"]
     svr = claims["synthetic_vs_best_other_rigid"]
     items = [
@@ -60,7 +61,8 @@ def _claim_lines(claims: dict[str, Any]) -> str:
         f"{_verdict(svr['holds'])}. The difference between the two is the rotor's vibration at its "
         "motor-side resonances (300–450 Hz), excited by encoder noise through the loop: every band-limited "
         "estimator misses it, by design, and it sets a floor under all of their errors.",
-        f"Conventional loop stable: {_verdict(claims['conventional_stable']['holds'])}",
+        f"Conventional loop stable (does not diverge in the run): "
+        f"{_verdict(claims['conventional_stable']['holds'])}" + _linear_note(loops.get("conventional")),
     ]
     if "raw_vibrates" in claims:
         rv = claims["raw_vibrates"]
@@ -76,23 +78,56 @@ def _claim_lines(claims: dict[str, Any]) -> str:
     return "<ul>" + "".join(f"<li>{i}</li>" for i in items) + "</ul>"
 
 
+def _linear_note(loop: dict[str, Any] | None) -> str:
+    if loop is None or loop["stable"] or not loop["least_damped"]:
+        return ""
+    mode = loop["least_damped"][0]
+    return (
+        f". Linearized, though, it is unstable: a {mode['frequency_hz']:.1f} Hz mode with damping "
+        f"{mode['damping']:.3f} grows too slowly to show in 1.5 s (see Linear stability)"
+    )
+
+
 def _variant_table(variants: dict[str, dict[str, Any]]) -> str:
-    rows = []
-    for name, m in variants.items():
-        v = m["velocity_error_rms"]
-        rows.append([
+    rows = [
+        [
             name, _fmt(m["tracking_error_rms"], 1e3), _fmt(m["tracking_error_peak"], 1e3),
             _fmt(m["wafer_error_peak_m"], 1e3), _fmt(m["settling_time_s"], 1e3),
             _fmt(m["move_and_settle_time_s"]), _fmt(m["peak_twist_rad"], 1e3), _fmt(m["rms_torque"]),
             _fmt(m["peak_wafer_acceleration"]), _fmt(m["diverged"]),
-            _fmt(v["raw"]), _fmt(v["filtered"]), _fmt(v["observed"]), _fmt(v["synthetic"]),
-        ])  # fmt: skip
+        ]
+        for name, m in variants.items()
+    ]  # fmt: skip
     return _table(
         ["variant", "tracking RMS [mrad]", "tracking peak [mrad]", "wafer peak error [mm]",
          "settling (0.1 mm) [ms]", "move+settle (50 µm) [s]", "peak twist [mrad]", "RMS torque [N m]",
-         "peak wafer acc. [m/s²]", "diverged", "raw vel. err [rad/s]", "filtered", "observed", "synthetic"],
+         "peak wafer acc. [m/s²]", "diverged"],
         rows,
     )  # fmt: skip
+
+
+def _velocity_table(variants: dict[str, dict[str, Any]]) -> str:
+    rows = []
+    for name, m in variants.items():
+        for key, label in (
+            ("velocity_error_rms", "rotor velocity"),
+            ("velocity_error_rms_rigid", "rigid-body"),
+        ):
+            v = m[key]
+            rows.append([f"{name} ({label})", *(_fmt(v.get(e)) for e in ESTIMATES)])
+    return _table(["run (reference)", *ESTIMATES], rows)
+
+
+def _stability_table(loops: dict[str, dict[str, Any]]) -> str:
+    rows = []
+    for name, loop in loops.items():
+        worst = loop["least_damped"][0] if loop["least_damped"] else None
+        rows.append([
+            name, _verdict(loop["stable"]).replace("holds", "stable").replace("fails", "unstable"),
+            f"{loop['spectral_radius']:.5f}",
+            "—" if worst is None else f"{worst['frequency_hz']:.1f} Hz, ζ = {worst['damping']:.3f}",
+        ])  # fmt: skip
+    return _table(["feedback", "linear loop", "max |z|", "least-damped pole"], rows)
 
 
 def _robustness_table(rows: list[dict[str, Any]]) -> str:
@@ -204,9 +239,17 @@ def render(folder: Path) -> str:
         "(θ̇s = F·raw).</p>",
         playback,
         "<h2>Claims</h2>",
-        _claim_lines(claims),
+        _claim_lines(claims, metrics.get("loop_stability", {})),
         "<h2>Metrics per feedback variant</h2>",
         _variant_table(variants),
+        "<h3>RMS velocity error [rad/s] of every estimate, against the true rotor velocity and its "
+        "rigid-body part</h3>",
+        _velocity_table(variants),
+        "<h3>Linear stability at mid-stroke</h3><p>The loop linearized at rest at r = 0.45 m (flexible "
+        "drive and viscous friction; Coulomb friction and ripple left out), discretized with its "
+        "zero-order hold and closed by each variant's discrete controller (<code>ddrobot analyze</code>). "
+        "A run of 1.5 s cannot show a mode that grows by a fraction of a percent per period; this can.</p>",
+        _stability_table(metrics["loop_stability"]),
         "<h2>Velocity estimates (Figs. 4–5)</h2>",
         _image(folder, fig["velocity_motor1"]),
         _image(folder, fig["velocity_motor2"]),

@@ -189,6 +189,7 @@ def reproduce(
 
     ``quick`` skips the robustness grid and the fair-comparison search (tests use it).
     """
+    from ddrobot.analysis import closed_loop_poles, pole_summary
     from ddrobot.figures import write_figures
     from ddrobot.playback import write_html
     from ddrobot.report import write_report
@@ -210,6 +211,8 @@ def reproduce(
         if quick
         else fair_comparison({j.name: results[j.name] for j in fair}, variants["model-correction"])
     )
+    loops = {v: pole_summary(closed_loop_poles(sc.resolve(base, {"controller.feedback": v})),
+                             1.0 / base["controller"]["rate_hz"]) for v in VARIANTS}  # fmt: skip
     figures = write_figures(folder, VARIANTS)
     write_html([folder / "model-correction", folder / "conventional"], folder / "playback.html")
     metrics = {
@@ -219,6 +222,7 @@ def reproduce(
         "claims": claims,
         "robustness": rows,
         "fair_comparison": fair_result,
+        "loop_stability": loops,
         "figures": figures,
         "runs": len(results),
         "wall_time_s": time.perf_counter() - t0,

@@ -56,7 +56,7 @@ from typing import TYPE_CHECKING, Any
 
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write, atomic_write_text
-from ddrobot.errors import InputError
+from ddrobot.errors import ClusterLost, InputError
 from ddrobot.urdf_io import read_urdf_text
 
 if TYPE_CHECKING:
@@ -415,7 +415,7 @@ def _run_cases(cases: list[Case], results: Path, client: Client, total: int, pro
         for future in pending:
             case = by_key.pop(future.key)
             if future.status == "cancelled":
-                raise RuntimeError(f"sweep: the cluster dropped case {case.case_id} (scheduler lost?); "
+                raise ClusterLost(f"sweep: the cluster dropped case {case.case_id} (scheduler lost?); "
                                    "rerun to resume")  # fmt: skip
             if future.status == "finished":
                 outcome = future.result()

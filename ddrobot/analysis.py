@@ -1,0 +1,273 @@
+"""``ddrobot analyze``: the frequency-domain view of the estimators and the loop.
+
+Two linear views of one scenario, at rest at mid-stroke (r = 0.45 m):
+
+- each velocity estimate against the true velocity of a rigid unit-inertia axis (exact model, and
+  with the scenario's model error): the filtered signal's phase lag, the observer's phase lead,
+  the synthetic velocity's flat response;
+- the closed loop of every feedback variant: the plant linearized (flexible drive, viscous
+  friction; Coulomb friction and ripple are disturbances, not dynamics), discretized with its
+  zero-order hold, closed with the controller's discrete estimators, disturbance observer, PD law
+  and computation delay. Its poles say whether the variant is stable and which mode is least damped.
+
+The discrete coefficients of every block are exported for drive firmware.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from scipy import signal
+
+from controllers import FEEDBACK_VARIANTS, DiscreteSystem
+from ddrobot import scenario as sc
+from ddrobot.atomic import atomic_write
+from ddrobot.plant import Friction
+from ddrobot.results import write_json
+from ddrobot.simulation import build_plant, build_robot, build_servo
+from ddrobot.summary import DEFAULT_RADIUS
+
+ESTIMATE_NAMES = ("raw", "filtered", "observed", "synthetic", "notch")
+
+
+def _channel(system: DiscreteSystem, motor: int) -> tuple[np.ndarray, ...]:
+    i = min(motor, system.channels - 1)
+    return system.Ad[i], system.Bd[i], system.Cd[i], system.Dd[i]
+
+
+def estimator_response(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[str, Any]:
+    """Each estimate / true velocity (complex, per motor) on a rigid axis, exact model and model error.
+
+    The encoder reads θ = V/(jω); the observer and disturbance observer get the previous tick's
+    v = ρ·jωV (ρ = 1 exact; with model error ρ = (M̂⁻¹M)_ii, the controller's model against the truth).
+    """
+    true_model = build_robot(scenario, controller=False)
+    ctrl_model = build_robot(scenario, controller=True)
+    theta0 = true_model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+    rho = np.diag(np.linalg.solve(ctrl_model.mass_matrix(theta0), true_model.mass_matrix(theta0)))
+    estimator = build_servo(scenario, ctrl_model).estimator
+    omega = 2 * np.pi * np.asarray(freqs_hz)
+    h = estimator.discrete.frequency_response(omega)  # (m, ny, 2, W)
+    delay = np.exp(-1j * omega * estimator.dt)
+    out: dict[str, Any] = {"frequency_hz": np.asarray(freqs_hz), "model_ratio": rho}
+    for case, ratio in (("exact", np.ones_like(rho)), ("model_error", rho)):
+        per_motor = []
+        for i in range(len(rho)):
+            hi = h[min(i, h.shape[0] - 1)]
+            per_motor.append(hi[:, 0] / (1j * omega) + hi[:, 1] * ratio[i] * 1j * omega * delay)
+        out[case] = {name: np.stack([pm[k] for pm in per_motor]) for k, name in enumerate(ESTIMATE_NAMES)
+                     if k < h.shape[1]}  # fmt: skip
+    return out
+
+
+def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
+    """Discrete closed-loop poles (z) of the scenario's loop linearized at rest at mid-stroke."""
+    plant = build_plant(scenario)
+    viscous = plant.params.friction.viscous if plant.params.friction is not None else np.zeros(plant.n)
+    linear = dataclasses.replace(
+        plant, params=dataclasses.replace(plant.params, friction=Friction(0 * viscous, viscous),
+                                          ripple=None, load=None, torque_limit=None),
+    )  # fmt: skip
+    n = plant.n
+    theta0 = plant.model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+    a = linear.linearize(theta0)
+    y0 = linear.initial_state(theta0)
+    # ∂rhs/∂τ; with a current-loop lag the command enters through the lag state, as the rhs has it
+    b = np.column_stack([(linear.rhs(0.0, y0, e) - linear.rhs(0.0, y0, -e)) / 2 for e in np.eye(n)])
+    c = np.zeros((n, len(y0)))
+    c[:, :n] = np.eye(n)
+    servo = build_servo(scenario, build_robot(scenario, controller=True))
+    if servo.estimator.feedback != "notch":  # its unused poles would pollute the list
+        servo = dataclasses.replace(servo, estimator=dataclasses.replace(servo.estimator, notch=None))
+    dt = servo.dt
+    phi, gamma, *_ = signal.cont2discrete((a, b, c, np.zeros((n, n))), dt, method="zoh")
+    return _close(phi, gamma, servo, theta0, n, scenario["controller"]["delay_samples"])
+
+
+def _close(
+    phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
+) -> np.ndarray:
+    """Poles of plant (Φ, Γ, rotor angles first) closed by the servo's linear discrete law."""
+    est, motion = servo.estimator, servo.motion
+    select = FEEDBACK_VARIANTS.index(est.feedback)
+    blocks = [_channel(est.discrete, i) for i in range(n)]
+    dob = [_channel(motion.dob.discrete, i) for i in range(n)] if motion.dob is not None else []
+    npl, ne = phi.shape[0], sum(blk[0].shape[0] for blk in blocks)
+    nd = sum(blk[0].shape[0] for blk in dob)
+    # state X = [plant, estimators, DOBs, v_prev, torque delay line]
+    sizes = [npl, ne, nd, n, n * delay]
+    offs = np.cumsum([0, *sizes])
+    total = int(offs[-1])
+    sl = [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(sizes))]
+    big = np.zeros((total, total))
+    l_theta = np.zeros((n, total))
+    l_theta[:, sl[0]] = np.eye(n, npl)
+    l_vprev = np.zeros((n, total))
+    l_vprev[:, sl[3]] = np.eye(n)
+    l_s = np.zeros((n, total))
+    l_d = np.zeros((n, total))
+    eo = int(offs[1])
+    do = int(offs[2])
+    for i, (ae, be, ce, de) in enumerate(blocks):
+        k = ae.shape[0]
+        xi = slice(eo, eo + k)
+        u_i = np.vstack([l_theta[i], l_vprev[i]])  # estimator inputs [θ_i, v_prev_i]
+        big[xi] += be @ u_i
+        big[xi, xi] += ae
+        row = np.zeros(total)
+        row[xi] = ce[select]
+        l_s[i] = row + de[select] @ u_i
+        eo += k
+    for i, (ad, bd, cd, dd) in enumerate(dob):
+        k = ad.shape[0]
+        xi = slice(do, do + k)
+        u_i = np.vstack([l_s[i], l_vprev[i]])  # DOB inputs [θ̇s_i, v_prev_i]
+        big[xi] += bd @ u_i
+        big[xi, xi] += ad
+        row = np.zeros(total)
+        row[xi] = cd[0]
+        l_d[i] = row + dd[0] @ u_i
+        do += k
+    kp, kd = np.broadcast_to(motion.gains.kp, (n,)), np.broadcast_to(motion.gains.kd, (n,))
+    l_v = -kp[:, None] * l_theta - kd[:, None] * l_s - l_d
+    l_tau = motion.dynamics.mass_matrix(theta0) @ l_v
+    applied = l_tau
+    if delay:
+        line = sl[4]
+        big[line.start : line.start + n] += l_tau
+        for j in range(1, delay):
+            big[
+                line.start + j * n : line.start + (j + 1) * n, line.start + (j - 1) * n : line.start + j * n
+            ] += np.eye(n)
+        applied = np.zeros((n, total))
+        applied[:, line.stop - n : line.stop] = np.eye(n)
+    big[sl[0], sl[0]] += phi
+    big[sl[0]] += gamma @ applied
+    big[sl[3]] += l_v
+    return scipy.linalg.eigvals(big)
+
+
+def pole_summary(poles: np.ndarray, dt: float, worst: int = 3) -> dict[str, Any]:
+    """Spectral radius, stability and the least-damped poles (Hz, damping ratio)."""
+    s = np.log(poles.astype(complex)) / dt
+    freq = np.abs(s.imag) / (2 * np.pi)
+    zeta = -s.real / np.maximum(np.abs(s), 1e-300)
+    oscillatory = np.nonzero(freq > 0.1)[0]
+    order = oscillatory[np.argsort(zeta[oscillatory])]
+    seen: list[tuple[float, float]] = []
+    for k in order:
+        if all(abs(freq[k] - f) > 1e-6 for f, _ in seen):
+            seen.append((float(freq[k]), float(zeta[k])))
+        if len(seen) == worst:
+            break
+    radius = float(np.max(np.abs(poles)))
+    return {"spectral_radius": radius, "stable": radius < 1.0,
+            "least_damped": [{"frequency_hz": f, "damping": z} for f, z in seen]}  # fmt: skip
+
+
+def _bode_figure(resp: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f = resp["frequency_hz"]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    styles = {"raw": ("0.6", "-"), "filtered": ("tab:blue", "--"), "observed": ("tab:green", ":"),
+              "synthetic": ("tab:red", "-"), "notch": ("tab:purple", "-.")}  # fmt: skip
+    for motor in range(2):
+        for name, h in resp["model_error"].items():
+            colour, ls = styles[name]
+            axes[0, motor].semilogx(f, 20 * np.log10(np.abs(h[motor])), color=colour, ls=ls, label=name)
+            axes[1, motor].semilogx(f, np.degrees(np.angle(h[motor])), color=colour, ls=ls)
+        axes[0, motor].set_title(f"motor {motor + 1}: estimate / true velocity (model ratio "
+                                 f"{resp['model_ratio'][motor]:.3f})")  # fmt: skip
+        axes[0, motor].set_ylim(-20, 10)
+        axes[1, motor].set_ylim(-120, 60)
+        axes[1, motor].set_xlabel("frequency [Hz]")
+        for ax in axes[:, motor]:
+            ax.grid(alpha=0.3, which="both")
+    axes[0, 0].set_ylabel("magnitude [dB]")
+    axes[1, 0].set_ylabel("phase [deg]")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda p: fig.savefig(p, dpi=100, format="png"))
+    plt.close(fig)
+
+
+def _pole_figure(poles: dict[str, np.ndarray], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(10, 5))
+    circle = np.exp(1j * np.linspace(0, 2 * np.pi, 400))
+    for a in (ax, zoom):
+        a.plot(circle.real, circle.imag, color="k", lw=0.8)
+        a.set_aspect("equal")
+        a.grid(alpha=0.3)
+    markers = dict(zip(poles, "o^sxD", strict=False))
+    for name, z in poles.items():
+        for a in (ax, zoom):
+            a.scatter(z.real, z.imag, s=18, marker=markers[name], label=name, alpha=0.7)
+    zoom.set_xlim(0.85, 1.05)
+    zoom.set_ylim(-0.12, 0.12)
+    ax.set_title("closed-loop poles (z-plane)")
+    zoom.set_title("near z = 1 (slow modes)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda p: fig.savefig(p, dpi=100, format="png"))
+    plt.close(fig)
+
+
+def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
+    """Write analysis.json, estimators.png and poles.png for a resolved scenario; returns the summary."""
+    folder = Path(out)
+    freqs = np.logspace(-0.5, np.log10(0.45 * scenario["controller"]["rate_hz"]), 300)
+    resp = estimator_response(scenario, freqs)
+    dt = 1.0 / scenario["controller"]["rate_hz"]
+    poles = {fb: closed_loop_poles(sc.resolve(scenario, {"controller.feedback": fb}))
+             for fb in FEEDBACK_VARIANTS}  # fmt: skip
+    servo = build_servo(scenario, build_robot(scenario, controller=True))
+    marks = [1.0, 5.0, 10.0, 20.0, 50.0]
+    at = {f"{m:g}_hz": int(np.argmin(np.abs(freqs - m))) for m in marks}
+    estimators = {
+        name: {
+            key: {
+                "gain_db": (20 * np.log10(np.abs(h[:, k]))).tolist(),
+                "phase_deg": np.degrees(np.angle(h[:, k])).tolist(),
+            }
+            for key, k in at.items()
+        }
+        for name, h in resp["model_error"].items()
+    }  # fmt: skip
+    plant = build_plant(scenario)
+    summary = {
+        "schema": "ddrobot.analysis/1",
+        "configuration": f"at rest at r = {DEFAULT_RADIUS} m, direction 0",
+        "model_ratio": resp["model_ratio"].tolist(),
+        "estimators_with_model_error": estimators,
+        "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
+        "natural_frequencies_hz": plant.natural_frequencies(
+            plant.model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+        ),
+        "firmware": {
+            "dt_s": dt,
+            "estimator": servo.estimator.discrete.coefficients(),
+            "estimator_outputs": list(ESTIMATE_NAMES[: servo.estimator.discrete.ny]),
+            "disturbance_observer": None
+            if servo.motion.dob is None
+            else servo.motion.dob.discrete.coefficients(),
+            "kp": np.broadcast_to(servo.motion.gains.kp, (2,)).tolist(),
+            "kd": np.broadcast_to(servo.motion.gains.kd, (2,)).tolist(),
+        },
+    }
+    _bode_figure(resp, folder / "estimators.png")
+    _pole_figure(poles, folder / "poles.png")
+    write_json(folder / "analysis.json", summary)
+    return summary

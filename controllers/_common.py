@@ -73,6 +73,21 @@ def per_channel(owner: str, **params: np.ndarray) -> list[np.ndarray]:
     return [np.array(a, dtype=float) for a in arrays]
 
 
+def second_order(block: Any) -> tuple[float, np.ndarray, np.ndarray]:
+    """Check a second-order block's ``dt``, ``omega`` (rad/s) and ``zeta``; store the checked values.
+
+    Returns dt and the per-channel (m,) natural frequency and damping ratio.
+    """
+    owner = type(block).__name__
+    dt = check_period(owner, block.dt)
+    omega = check_param(owner, "omega", block.omega, "rad/s")
+    zeta = check_param(owner, "zeta", block.zeta, "(dimensionless)")
+    for name, value in (("dt", dt), ("omega", omega), ("zeta", zeta)):
+        object.__setattr__(block, name, value)
+    w, z = per_channel(owner, omega=omega, zeta=zeta)
+    return dt, w, z
+
+
 def replay(step: Callable[..., Any], state: Any, series: Sequence[ArrayLike]) -> Any:
     """Call ``step(state, *row)`` for each row of the logged ``series`` and stack the outputs.
 

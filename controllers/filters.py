@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._common import check_param, check_period, per_channel
+from ._common import check_param, check_period, per_channel, second_order
 from .discretize import DiscreteSystem, LTIState, bilinear_tf
 
 
@@ -64,16 +64,9 @@ class LowPassFilter(_SignalFilter):
     discrete: DiscreteSystem = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        owner = type(self).__name__
-        dt = check_period(owner, self.dt)
-        omega = check_param(owner, "omega", self.omega, "rad/s")
-        zeta = check_param(owner, "zeta", self.zeta, "(dimensionless)")
-        wc, zc = per_channel(owner, omega=omega, zeta=zeta)
+        dt, wc, zc = second_order(self)
         den = np.stack((np.ones_like(wc), 2.0 * zc * wc, wc**2), axis=1)
         system = bilinear_tf(wc[:, None] ** 2, den, dt, prewarp=wc if self.prewarp else None)
-        object.__setattr__(self, "dt", dt)
-        object.__setattr__(self, "omega", omega)
-        object.__setattr__(self, "zeta", zeta)
         object.__setattr__(self, "discrete", system)
 
 

@@ -8,7 +8,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._common import check_param, check_period, per_channel
+from ._common import second_order
 from .discretize import DiscreteSystem, LTIState, bilinear
 
 
@@ -48,18 +48,11 @@ class StateObserver:
     discrete: DiscreteSystem = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        owner = type(self).__name__
-        dt = check_period(owner, self.dt)
-        omega = check_param(owner, "omega", self.omega, "rad/s")
-        zeta = check_param(owner, "zeta", self.zeta, "(dimensionless)")
-        wo, zo = per_channel(owner, omega=omega, zeta=zeta)
+        dt, wo, zo = second_order(self)
         one, zero = np.ones_like(wo), np.zeros_like(wo)
         A = np.stack((np.stack((-2 * zo * wo, one), -1), np.stack((-(wo**2), zero), -1)), 1)
         B = np.stack((np.stack((2 * zo * wo, zero), -1), np.stack((wo**2, one), -1)), 1)
         system = bilinear(A, B, np.eye(2), np.zeros((2, 2)), dt)
-        object.__setattr__(self, "dt", dt)
-        object.__setattr__(self, "omega", omega)
-        object.__setattr__(self, "zeta", zeta)
         object.__setattr__(self, "discrete", system)
 
     def reset(self, theta0: ArrayLike) -> LTIState:

@@ -210,13 +210,17 @@ def load(
 ) -> dict[str, Any]:
     """Read a scenario TOML (default: the paper's experiment) and resolve it."""
     p = Path(path) if path is not None else PAPER_SCENARIO
-    if not p.is_file():
-        raise InputError(f"scenario: file {str(p)!r} does not exist")
+    return resolve(read_toml(p, "scenario"), overrides, base_dir=p.parent)
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file's contents; a missing file or bad TOML is an InputError naming ``what``."""
+    if not path.is_file():
+        raise InputError(f"{what}: file {str(path)!r} does not exist")
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"scenario {str(p)!r}: not valid TOML ({exc})") from None
-    return resolve(data, overrides, base_dir=p.parent)
+        raise InputError(f"{what} {str(path)!r}: not valid TOML ({exc})") from None
 
 
 def get(scenario: dict[str, Any], key: str) -> Any:

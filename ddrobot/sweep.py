@@ -46,7 +46,6 @@ import json
 import math
 import os
 import time
-import tomllib
 from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -252,13 +251,7 @@ def load_spec(spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec) -> Swee
     if isinstance(spec, dict):
         return parse_spec(copy.deepcopy(spec))
     path = Path(spec)
-    if not path.is_file():
-        raise InputError(f"sweep spec: file {str(path)!r} does not exist")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"sweep spec {str(path)!r}: not valid TOML ({exc})") from None
-    return parse_spec(data, path.parent)
+    return parse_spec(sc.read_toml(path, "sweep spec"), path.parent)
 
 
 # ----------------------------------------------------------------------------------- one case (worker)
@@ -482,20 +475,14 @@ def execute(
 
 
 def run_sweep(
-    spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec,
-    out: str | os.PathLike[str],
-    *,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    force: bool = False,
-    progress: bool = True,
+    spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec, out: str | os.PathLike[str], **options: Any
 ) -> pd.DataFrame:
-    """Run a sweep (see :func:`execute` for the parameters) and return its table (notebooks).
+    """Run a sweep (``options`` as for :func:`execute`) and return its table (notebooks).
 
     The embedded cluster spawns worker processes: a script calling this needs the usual
     ``if __name__ == "__main__":`` guard (a notebook does not).
     """
-    return execute(spec, out, workers=workers, scheduler=scheduler, force=force, progress=progress).table
+    return execute(spec, out, **options).table
 
 
 # ---------------------------------------------------------------------------------------------- CLI

@@ -218,7 +218,8 @@ def _run_loop(
     log["saturated"] = np.zeros((n_ticks, n), dtype=bool)
     y = plant.initial_state(ref.theta[0])
     rng = encoder.rng()
-    state = servo.reset(encoder.read(plant.rotor_angle(y), rng))
+    theta_enc = encoder.read(plant.rotor_angle(y), rng)
+    state = servo.reset(theta_enc)  # the estimators start from the first reading (DESIGN §4)
     pending: deque[np.ndarray] = deque(np.zeros(n) for _ in range(delay))
     bar = _progress(n_ticks, progress)
     accel = slice(3 * n, 4 * n) if plant.flex is not None else slice(n, 2 * n)
@@ -226,7 +227,8 @@ def _run_loop(
     k = 0
     for k in range(n_ticks):
         t = k * dt
-        theta_enc = encoder.read(plant.rotor_angle(y), rng)
+        if k > 0:
+            theta_enc = encoder.read(plant.rotor_angle(y), rng)
         out = servo.step(state, theta_enc, ref.theta[k], ref.dtheta[k], ref.ddtheta[k])
         pending.append(out.tau)
         tau = plant.limit(pending.popleft())

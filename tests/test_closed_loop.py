@@ -235,3 +235,17 @@ def test_divergence_stops_early_and_is_reported(overrides):
     if "sim.max_velocity" in overrides:
         logged = np.abs(run.timeseries[["dtheta_rotor.m1", "dtheta_rotor.m2"]].to_numpy())
         assert np.max(logged) <= 0.5  # every logged tick was within the bound
+
+
+def test_estimators_rerun_offline_on_logged_encoder_data() -> None:
+    """The logged encoder angles and v, replayed through the estimators, give the logged estimates."""
+    scenario = sc.resolve({}, {"trajectory.duration_s": 0.3, "trajectory.settle_s": 0.05,
+                            "trajectory.r_end": 0.4})  # fmt: skip
+    frame = simulate(scenario).timeseries
+    theta = frame[["theta_encoder.m1", "theta_encoder.m2"]].to_numpy()
+    v = frame[["v.m1", "v.m2"]].to_numpy()
+    v_prev = np.vstack([np.zeros((1, 2)), v[:-1]])
+    offline = build_servo(scenario, build_robot(scenario, controller=True)).estimator.run(theta, v_prev)
+    for name in ("raw", "filtered", "observed", "synthetic"):
+        logged = frame[[f"velocity_{name}.m1", f"velocity_{name}.m2"]].to_numpy()
+        np.testing.assert_allclose(getattr(offline, name), logged, rtol=0, atol=1e-12, err_msg=name)

@@ -131,3 +131,11 @@ def test_cli_bad_urdf_file_exit_2(cli, tmp_path: Path) -> None:
 def test_radial_target_outside_workspace() -> None:
     with pytest.raises(InputError, match="outside the workspace"):
         RobotModel.from_urdf().inverse_kinematics(0.95, 0.0)
+
+
+def test_cli_radial_target_outside_workspace_exit_2(cli, tmp_path: Path) -> None:
+    out = cli("simulate", "--set", "trajectory.r_end=0.9", "--out", str(tmp_path / "bad"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "r = 0.9 m" in lines[0] and "outside the workspace" in lines[0]
+    assert not (tmp_path / "bad" / "metrics.json").exists()

@@ -94,6 +94,7 @@ class RobotModel:
         self.rotor_inertia = np.array(spec.rotor_inertia, dtype=float)
         self.T = _absolute_map(self.nq) if spec.drive == "absolute" else np.eye(self.nq)
         self._rotor = np.diag(self.rotor_inertia)
+        self._has_rotor = bool(np.any(self.rotor_inertia))
         self._lower = np.tril_indices(self.nq, -1)
         self._arm = self._radial_arm() if spec.drive == "absolute" and self.nq == 2 else None
 
@@ -205,7 +206,8 @@ class RobotModel:
         q = self.T @ theta
         mq = self._symmetric(pin.crba(self.pin_model, self._data, q))
         nle = pin.nonLinearEffects(self.pin_model, self._data, q, self.T @ dtheta)
-        return self.T.T @ mq @ self.T + self._rotor, self.T.T @ nle
+        m = self.T.T @ mq @ self.T
+        return (m + self._rotor if self._has_rotor else m), self.T.T @ nle
 
     def bias(self, theta: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
         """Coriolis and centripetal torques h(θ, θ̇), N m, without gravity."""

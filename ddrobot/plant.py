@@ -115,6 +115,9 @@ class Plant:
             raise InputError("plant.flex: a flexible drive needs rotor inertias > 0 (robot.rotor_inertia)")
         if self.params.current_lag_s < 0:
             raise InputError(f"plant.current_loop_lag_s: {self.params.current_lag_s} must be ≥ 0")
+        if self.flex is not None:
+            k, c = np.diag(self.flex.stiffness), np.diag(self.flex.damping)
+            self._spring = np.hstack([k, -k, c, -c])
         self.n_mech = 4 * n if self.flex is not None else 2 * n
         self.n_states = self.n_mech + (n if self.params.current_lag_s > 0 else 0)
 
@@ -178,13 +181,11 @@ class Plant:
             dy[:n] = w
             dy[n : 2 * n] = _solve(m, (tau + load if p.load is not None else tau) - nle)
         else:
-            theta_l, w_r, w_l = y[n : 2 * n], y[2 * n : 3 * n], y[3 * n : 4 * n]
-            spring = self.flex.stiffness * (theta_r - theta_l) + self.flex.damping * (w_r - w_l)
+            spring = self._spring @ y[: 4 * n]  # K (θ_rotor − θ_link) + c (θ̇_rotor − θ̇_link)
             if p.friction is not None:
-                tau = tau - p.friction.torque(w_r)
-            m, nle = self.link_model.dynamics(theta_l, w_l)
-            dy[:n] = w_r
-            dy[n : 2 * n] = w_l
+                tau = tau - p.friction.torque(y[2 * n : 3 * n])
+            m, nle = self.link_model.dynamics(y[n : 2 * n], y[3 * n : 4 * n])
+            dy[: 2 * n] = y[2 * n : 4 * n]
             dy[2 * n : 3 * n] = (tau - spring) / self.rotor_inertia
             dy[3 * n : 4 * n] = _solve(m, (spring + load if p.load is not None else spring) - nle)
         if p.current_lag_s > 0:
@@ -231,7 +232,8 @@ class Plant:
 def _solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     """M⁻¹ b; closed form for 2×2 (np.linalg.solve costs ~5 µs per call)."""
     if m.shape == (2, 2):
-        a, bb, c, d = m[0, 0], m[0, 1], m[1, 0], m[1, 1]
+        (a, bb), (c, d) = m.tolist()
+        b0, b1 = b.tolist()
         det = a * d - bb * c
-        return np.array([(d * b[0] - bb * b[1]) / det, (a * b[1] - c * b[0]) / det])
+        return np.array([(d * b0 - bb * b1) / det, (a * b1 - c * b0) / det])
     return np.linalg.solve(m, b)

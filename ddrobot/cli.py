@@ -34,16 +34,21 @@ def _floats(field: str, n: int) -> Callable[[str], np.ndarray]:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from ddrobot.model import RobotModel
-    from ddrobot.payload import TABLE_I_WAFER_INERTIA, Payload
+    from ddrobot.payload import TABLE_I_WAFER_INERTIA, Payload, write_payload_urdf
     from ddrobot.summary import format_summary, model_summary
 
     payload = None
-    if args.payload_mass is not None or args.payload_inertia is not None:
+    if any(v is not None for v in (args.payload_mass, args.payload_inertia, args.payload_offset)):
         mass = Payload().mass if args.payload_mass is None else args.payload_mass
         inertia = args.payload_inertia
         if inertia is None:
             inertia = 0.0 if mass == 0 else TABLE_I_WAFER_INERTIA
-        payload = Payload(mass=mass, inertia=inertia)
+        payload = Payload(mass=mass, inertia=inertia, offset=args.payload_offset or 0.0)
+    if args.write_urdf is not None:
+        if payload is None:
+            raise InputError("--write-urdf: give the payload to write (--payload-mass/-inertia/-offset)")
+        written = write_payload_urdf(payload, args.write_urdf, args.urdf)
+        print(f"payload URDF written: {written}", file=sys.stderr)
     model = RobotModel.from_urdf(args.urdf, payload=payload)
     if args.theta is not None and args.theta.shape != (model.nq,):
         raise InputError(f"--theta: the robot has {model.nq} motors, got {args.theta.size} values")
@@ -197,6 +202,13 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--urdf", help="URDF file (default: the bundled wafer handler)")
     info.add_argument("--payload-mass", type=float, metavar="KG", help="payload mass, kg")
     info.add_argument("--payload-inertia", type=float, metavar="KGM2", help="payload CG inertia, kg m²")
+    info.add_argument(
+        "--payload-offset",
+        type=float,
+        metavar="M",
+        help="payload CG offset along the end effector from the wafer centre, m",
+    )
+    info.add_argument("--write-urdf", metavar="FILE", help="also write the URDF with this payload (yourdfpy)")
     info.add_argument("--theta", type=_floats("--theta", 2), metavar="T1,T2", help="motor angles, rad")
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(func=_cmd_info)

@@ -139,3 +139,13 @@ def test_cli_radial_target_outside_workspace_exit_2(cli, tmp_path: Path) -> None
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "r = 0.9 m" in lines[0] and "outside the workspace" in lines[0]
     assert not (tmp_path / "bad" / "metrics.json").exists()
+
+
+def test_info_writes_payload_urdf(cli, tmp_path: Path) -> None:
+    urdf = tmp_path / "heavy.urdf"
+    args = ("--payload-mass", "0.5", "--payload-inertia", "2.5e-3", "--payload-offset", "0.02")
+    in_memory = json.loads(cli("info", "--json", *args, "--write-urdf", str(urdf)).stdout)
+    reloaded = json.loads(cli("info", "--json", "--urdf", str(urdf)).stdout)
+    np.testing.assert_allclose(reloaded["mass_matrix"], in_memory["mass_matrix"], rtol=1e-12)
+    assert reloaded["payload"] == {"mass": 0.5, "inertia": 2.5e-3}
+    assert cli("info", "--write-urdf", str(tmp_path / "x.urdf")).returncode == 2

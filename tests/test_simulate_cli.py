@@ -187,3 +187,13 @@ def test_bad_input_exits_2_with_one_line(case, tmp_path, cli):
     assert lines[0].startswith("ddrobot: error:")
     assert "Traceback" not in proc.stderr
     assert not (out / "metrics.json").exists()
+
+
+def test_bench_reports_the_performance_figures(cli) -> None:
+    out = cli("bench", "--quick", "--json")
+    assert out.returncode == 0, out.stderr
+    figures = json.loads(out.stdout)
+    for key in ("mass_matrix_plus_bias_us", "dynamics_us", "plant_rhs_us", "servo_tick_us"):
+        assert figures[key] > 0
+    run = figures["paper_run"]
+    assert run["integrator"] == "ode:dop853" and run["rhs_per_tick"] > 1 and run["real_time_factor"] > 0

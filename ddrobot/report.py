@@ -180,7 +180,8 @@ def _fair_section(fair: dict[str, Any] | None) -> str:
         )
     return (
         f"<p>Each baseline gets its own best gains and filter from the grid {grid}; the objective is the "
-        "lowest worst-motor RMS tracking error among runs that neither diverge nor saturate. Model "
+        "lowest worst-motor RMS tracking error among runs that neither diverge nor saturate (a run "
+        "stops at its first clipped torque). Model "
         f"correction stays at its defaults (worst-motor RMS {_fmt(fair['model_correction_worst_rms'], 1e3)} "
         "mrad). Ratio = tuned baseline / model correction.</p>"
         + _table(

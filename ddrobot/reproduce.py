@@ -23,12 +23,13 @@ ROBUST_FLEX_HZ = (15.0, 22.0, 35.0)
 WAFER_DISK_RADIUS = 0.1  # m: a payload's inertia is that of a 200 mm disk of its mass
 ROTATIONAL = {"kind": "rotational", "radius": 0.45, "direction_start": 0.0, "direction_end": math.pi / 2}
 # Earlier searches put both baselines' optimum on the grid's edge (PD 12 Hz of {4, 8, 12}, then
-# PD 20 Hz of {8, 12, 16, 20}; DOB 0; cutoff 60 Hz of {15, 30, 60}, then of {30, 60, 120}); probes at
-# PD 28 and 40 Hz were worse (cutoff 60 Hz) or saturated (120 Hz). This grid brackets the optimum.
+# PD 20 and 24 Hz of {8, ..., 20} and {12, ..., 24}; cutoff 60 and 80 Hz of {15, 30, 60} and
+# {40, 60, 80}); a probe at PD 28 Hz, cutoff 60 Hz, was worse than 24 Hz and PD 40 Hz or cutoff
+# 120 Hz saturated. This grid brackets the optimum; DOB 0 (off) is its natural lower edge.
 FAIR_GRID = {
-    "controller.pd.bandwidth_hz": [12.0, 16.0, 20.0, 24.0],
+    "controller.pd.bandwidth_hz": [16.0, 20.0, 24.0, 28.0],
     "controller.dob.bandwidth_hz": [0.0, 2.5],
-    "controller.filter.cutoff_hz": [40.0, 60.0, 80.0],
+    "controller.filter.cutoff_hz": [40.0, 60.0, 80.0, 100.0],
 }
 
 
@@ -140,7 +141,14 @@ def fair_jobs(base: dict[str, Any]) -> list[Job]:
     return [
         Job(
             f"{fb}|" + ",".join(f"{v:g}" for v in values),
-            sc.resolve(base, {**dict(zip(keys, values, strict=True)), "controller.feedback": fb}),
+            sc.resolve(
+                base,
+                {
+                    **dict(zip(keys, values, strict=True)),
+                    "controller.feedback": fb,
+                    "sim.stop_on_saturation": True,
+                },
+            ),
         )
         for fb in ("conventional", "notch")
         for values in itertools.product(*FAIR_GRID.values())
@@ -170,7 +178,10 @@ def fair_comparison(results: dict[str, dict[str, Any]], correction: dict[str, An
         name = min(admissible, key=lambda n: _worst(admissible[n]))
         values = [float(v) for v in name.split("|", 1)[1].split(",")]
         best = admissible[name]
-        on_edge = [k for k, v in zip(keys, values, strict=True) if v in (FAIR_GRID[k][0], FAIR_GRID[k][-1])]
+        on_edge = [
+            k for k, v in zip(keys, values, strict=True)
+            if v in (FAIR_GRID[k][0], FAIR_GRID[k][-1]) and v > 0  # 0 = off: a natural edge
+        ]  # fmt: skip
         out[variant] = {
             "best": dict(zip(keys, values, strict=True)),
             "best_on_grid_edge": on_edge,

@@ -72,6 +72,7 @@ DEFAULTS: dict[str, Any] = {
         "atol": 1e-8,
         "max_velocity": 100.0,  # rad/s: a faster rotor means the loop diverged
         "max_twist": 0.5,  # rad: a larger spring twist means the loop diverged
+        "stop_on_saturation": False,  # end the run at the first clipped torque (searches)
     },
 }
 RADIAL_DEFAULTS = {"r_start": 0.2, "r_end": 0.7, "direction": 0.0}

@@ -170,17 +170,9 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
     n_ticks = int(round((move.duration + settle) / dt)) + 1
     ref = move.sample(np.arange(n_ticks) * dt, plant.model.arm)
     stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"])
-    log, n_done, diverged_at = _run_loop(
-        plant,
-        servo,
-        encoder,
-        stepper,
-        ref,
-        dt,
-        c["delay_samples"],
-        sim["max_velocity"],
-        sim["max_twist"],
-        progress,
+    limits = StopRules(sim["max_velocity"], sim["max_twist"], sim["stop_on_saturation"])
+    log, n_done, diverged_at, saturated_at = _run_loop(
+        plant, servo, encoder, stepper, ref, dt, c["delay_samples"], limits, progress
     )
     frame = _timeseries(log, ref, plant, n_done)
     sim_time = float(frame["t"].iloc[-1])
@@ -189,6 +181,7 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
         **compute_metrics(_arrays(frame), move.duration, scenario["plant"]["wafer_friction"]),
         "diverged": diverged_at is not None,
         "diverged_at_s": diverged_at,
+        "stopped_on_saturation_at_s": saturated_at,
         "natural_frequencies_hz": plant.natural_frequencies(
             plant.model.inverse_kinematics(DEFAULT_RADIUS, float(ref.direction[0]))
         ),
@@ -201,6 +194,17 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
     return RunResult(metrics, frame, scenario)
 
 
+@dataclass(frozen=True)
+class StopRules:
+    """When a run stops early: a rotor faster than ``max_velocity`` (rad/s) or a spring twist above
+    ``max_twist`` (rad) means divergence; ``stop_on_saturation`` ends it at the first clipped torque
+    (searches that exclude saturated runs need no more of it)."""
+
+    max_velocity: float
+    max_twist: float
+    stop_on_saturation: bool = False
+
+
 def _run_loop(
     plant: Plant,
     servo: ServoController,
@@ -209,10 +213,9 @@ def _run_loop(
     ref: Reference,
     dt: float,
     delay: int,
-    max_velocity: float,
-    max_twist: float,
+    rules: StopRules,
     progress: bool,
-) -> tuple[dict[str, np.ndarray], int, float | None]:
+) -> tuple[dict[str, np.ndarray], int, float | None, float | None]:
     n, n_ticks = plant.n, len(ref.t)
     log = {name: np.full((n_ticks, n), np.nan) for name in MOTOR_SIGNALS}
     log["saturated"] = np.zeros((n_ticks, n), dtype=bool)
@@ -223,7 +226,7 @@ def _run_loop(
     pending: deque[np.ndarray] = deque(np.zeros(n) for _ in range(delay))
     bar = _progress(n_ticks, progress)
     accel = slice(3 * n, 4 * n) if plant.flex is not None else slice(n, 2 * n)
-    diverged_at = None
+    diverged_at = saturated_at = None
     k = 0
     for k in range(n_ticks):
         t = k * dt
@@ -247,6 +250,9 @@ def _run_loop(
             bar.update(min(100, n_ticks - bar.n))
         if k == n_ticks - 1:
             break
+        if rules.stop_on_saturation and np.any(out.saturated):
+            saturated_at = t
+            break
         try:
             y = stepper.step(t, y, tau, dt)
         except IntegrationError:
@@ -255,14 +261,14 @@ def _run_loop(
         twist = plant.rotor_angle(y) - plant.link_angle(y)
         if (
             not np.all(np.isfinite(y))
-            or np.max(np.abs(plant.rotor_velocity(y))) > max_velocity
-            or np.max(np.abs(twist)) > max_twist
+            or np.max(np.abs(plant.rotor_velocity(y))) > rules.max_velocity
+            or np.max(np.abs(twist)) > rules.max_twist
         ):
             diverged_at = t + dt
             break
     if bar is not None:
         bar.close()
-    return log, k + 1, diverged_at
+    return log, k + 1, diverged_at, saturated_at
 
 
 def _progress(total: int, enabled: bool) -> Any:

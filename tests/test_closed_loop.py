@@ -249,3 +249,13 @@ def test_estimators_rerun_offline_on_logged_encoder_data() -> None:
     for name in ("raw", "filtered", "observed", "synthetic"):
         logged = frame[[f"velocity_{name}.m1", f"velocity_{name}.m2"]].to_numpy()
         np.testing.assert_allclose(getattr(offline, name), logged, rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_stop_on_saturation_ends_the_run_at_the_first_clipped_torque() -> None:
+    scenario = sc.resolve({}, {"plant.torque_limit": [0.5, 0.5], "sim.stop_on_saturation": True})
+    result = simulate(scenario)
+    m, frame = result.metrics, result.timeseries
+    assert m["saturated"] and not m["diverged"]
+    first = frame.index[frame["saturated.m1"] | frame["saturated.m2"]][0]
+    assert len(frame) == first + 1 and m["stopped_on_saturation_at_s"] == pytest.approx(frame["t"].iloc[-1])
+    assert np.all(np.abs(frame[["tau.m1", "tau.m2"]].to_numpy()) <= 0.5 + 1e-12)

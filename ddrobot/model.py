@@ -10,6 +10,7 @@ Rotor inertias are added here, never as Pinocchio armature (which would act on r
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -170,6 +171,10 @@ class RobotModel:
             package_dirs=tuple(str(d) for d in package_dirs),
         )
         return cls(spec)
+
+    def without_rotors(self) -> RobotModel:
+        """The same arm with zero rotor inertia: the link side of a flexible drive."""
+        return RobotModel(dataclasses.replace(self.spec, rotor_inertia=(0.0,) * self.nq))
 
     def _radial_arm(self) -> RadialArm:
         model = self.pin_model

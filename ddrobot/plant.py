@@ -10,7 +10,6 @@ with a current-loop lag the applied motor torque is appended. Units: rad, rad/s,
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,7 +105,7 @@ class Plant:
         n = self.model.nq
         self.n = n
         self.link_model = (
-            RobotModel(dataclasses.replace(self.model.spec, rotor_inertia=(0.0,) * n))
+            self.model.without_rotors()
             if self.flex is not None
             else self.model
         )

@@ -18,13 +18,13 @@ from typing import Any
 
 import tomli_w
 
+from controllers import FEEDBACK_VARIANTS
 from ddrobot.errors import InputError
 from ddrobot.urdf_io import BUNDLED_URDF
 
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 PAPER_SCENARIO = EXPERIMENTS / "paper_radial_move.toml"
 
-FEEDBACK_VARIANTS = ("raw", "conventional", "observer", "model-correction", "notch")
 
 # The defaults are the paper's experiment as DESIGN.md §3a/§6a read it.
 DEFAULTS: dict[str, Any] = {

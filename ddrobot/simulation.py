@@ -77,13 +77,7 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
             omega = HZ * p["flex"]["frequency_hz"]
             flex = FlexibleDrive(k, (2 * p["flex"]["damping"] / omega) * k)
         else:
-            link = RobotModel.from_urdf(
-                model.spec.urdf_path,
-                payload=model.spec.payload,
-                rotor_inertia=(0.0,) * model.nq,
-                mass_scale=model.spec.mass_scale,
-                urdf_xml=model.spec.urdf_xml,
-            )
+            link = model.without_rotors()
             flex = FlexibleDrive.from_frequency(
                 link,
                 link.inverse_kinematics(DEFAULT_RADIUS, 0.0),

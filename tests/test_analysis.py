@@ -82,7 +82,7 @@ def test_unstable_linear_mode_grows_in_the_simulation() -> None:
     assert not frame["saturated.m1"][t < 0.7].any()  # still linear
     w1, w2 = (t > 0.1) & (t < 0.3), (t > 0.5) & (t < 0.7)
     rate = np.log(np.abs(err[w2]).max() / np.abs(err[w1]).max()) / 0.4
-    assert rate == pytest.approx(-mode["damping"] * omega, rel=0.3)
+    assert rate == pytest.approx(-mode["damping"] * omega, rel=0.1)  # measured: 10.3 vs 9.97 1/s
 
 
 def test_stable_loop_settles_in_the_simulation() -> None:

@@ -6,6 +6,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ddrobot.report import render, write_report
@@ -85,3 +86,44 @@ def test_evaluate_claims_thresholds() -> None:
     )
     assert not bad["tracking_improvement"]["holds"] and not bad["tracking_improvement"]["peak_holds"]
     assert not bad["synthetic_vs_best_other"]["holds"]  # 0.75 is not < 0.75
+
+
+def test_fair_comparison_picks_the_best_admissible_grid_point() -> None:
+    from ddrobot.reproduce import FAIR_GRID, fair_comparison
+
+    def m(rms: list[float], diverged: bool = False, saturated: bool = False) -> dict:
+        return {"tracking_error_rms": rms, "diverged": diverged, "saturated": saturated}
+
+    pd_hz, dob, cut = (FAIR_GRID[k] for k in FAIR_GRID)
+    name = lambda v, a, b, c: f"{v}|{a:g},{b:g},{c:g}"  # noqa: E731
+    results = {
+        name("conventional", pd_hz[1], dob[0], cut[1]): m([2e-4, 3e-4]),  # worst 3e-4
+        name("conventional", pd_hz[2], dob[0], cut[1]): m([1e-4, 2.5e-4]),  # worst 2.5e-4: best
+        name("conventional", pd_hz[3], dob[0], cut[1]): m([1e-5, 1e-5], saturated=True),  # excluded
+        name("conventional", pd_hz[0], dob[1], cut[0]): m([1e-6, 1e-6], diverged=True),  # excluded
+        name("notch", pd_hz[0], dob[1], cut[-1]): m([4e-4, 1e-4]),
+    }
+    fair = fair_comparison(results, m([1e-4, 1.25e-4]))
+    conv = fair["conventional"]
+    assert conv["best"] == {k: v for k, v in zip(FAIR_GRID, (pd_hz[2], dob[0], cut[1]), strict=True)}
+    assert conv["ratio"] == pytest.approx(2.5e-4 / 1.25e-4) and conv["admissible"] == 2
+    assert conv["best_on_grid_edge"] == []
+    notch = fair["notch"]
+    assert set(notch["best_on_grid_edge"]) == set(FAIR_GRID)  # every coordinate at an end, none 0
+
+
+def test_robustness_grid_changes_only_the_named_parameters() -> None:
+    from ddrobot import scenario as sc
+    from ddrobot.reproduce import robustness_jobs
+
+    base = sc.load()
+    jobs, rows = robustness_jobs(base)
+    assert len(rows) == 10 and len(jobs) == 20
+    heavy = next(j for j in jobs if j.name == "payload 0.5 kg, mode 15 Hz|model-correction")
+    s = heavy.scenario
+    assert s["plant"]["payload"] == {"mass": 0.5, "inertia": pytest.approx(2.5e-3), "offset": 0.0}
+    assert s["plant"]["flex"]["frequency_hz"] == 15.0 and s["controller"]["feedback"] == "model-correction"
+    assert s["controller"]["model"] == base["controller"]["model"]  # the payload stays unknown
+    rotational = next(j for j in jobs if j.name.startswith("rotational") and j.name.endswith("conventional"))
+    assert rotational.scenario["trajectory"]["kind"] == "rotational"
+    assert rotational.scenario["trajectory"]["direction_end"] == pytest.approx(np.pi / 2)

@@ -257,18 +257,25 @@ def _screenshot(url: str, budget_ms: int, tmp_path: Path) -> np.ndarray:
     from PIL import Image
 
     png = tmp_path / f"shot-{budget_ms}.png"
-    profile = tmp_path / f"profile-{budget_ms}"
-    subprocess.run(
-        [
-            CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync",
-            "--enable-unsafe-swiftshader", f"--user-data-dir={profile}", "--window-size=800,600",
-            f"--virtual-time-budget={budget_ms}", f"--screenshot={png}", url,
-        ],
-        capture_output=True,
-        timeout=120,
-        check=False,
-    )  # fmt: skip
+    for attempt in range(3):  # headless Chromium now and then hangs at start-up: retry, fresh profile
+        profile = tmp_path / f"profile-{budget_ms}-{attempt}"
+        try:
+            subprocess.run(
+                [
+                    CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                    "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                    "--disable-sync",
+                    "--disable-dev-shm-usage", "--enable-unsafe-swiftshader", f"--user-data-dir={profile}",
+                    "--window-size=800,600", f"--virtual-time-budget={budget_ms}", f"--screenshot={png}", url,
+                ],
+                capture_output=True,
+                timeout=45,
+                check=False,
+            )  # fmt: skip
+        except subprocess.TimeoutExpired:
+            continue
+        if png.is_file():
+            break
     assert png.is_file(), f"Chromium wrote no screenshot of {url}"
     return np.asarray(Image.open(png).convert("RGB")).astype(int)
 

@@ -104,11 +104,7 @@ class Plant:
     def __post_init__(self) -> None:
         n = self.model.nq
         self.n = n
-        self.link_model = (
-            self.model.without_rotors()
-            if self.flex is not None
-            else self.model
-        )
+        self.link_model = self.model.without_rotors() if self.flex is not None else self.model
         self.rotor_inertia = self.model.rotor_inertia
         if self.flex is not None and np.any(self.rotor_inertia <= 0):
             raise InputError("plant.flex: a flexible drive needs rotor inertias > 0 (robot.rotor_inertia)")

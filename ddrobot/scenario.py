@@ -34,7 +34,8 @@ DEFAULTS: dict[str, Any] = {
     },
     "plant": {
         "mass_scale": 1.0,  # the truth: Table I links as they are
-        "payload": {"mass": 0.058, "inertia": 0.29e-3, "offset": 0.0},  # kg, kg m², m
+        # kg, kg m², m; replaces the URDF's wafer link unless use_urdf (then the URDF's own is kept)
+        "payload": {"mass": 0.058, "inertia": 0.29e-3, "offset": 0.0, "use_urdf": False},
         "flex": {"enabled": True, "frequency_hz": 22.0, "damping": 0.02, "stiffness": []},
         "friction": {"coulomb": [0.3, 0.3], "viscous": [0.05, 0.05], "smoothing": 0.05},
         "ripple": {"amplitude": [0.05, 0.05], "cycles_per_rev": 36.0},

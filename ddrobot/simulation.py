@@ -56,7 +56,8 @@ def build_robot(scenario: dict[str, Any], *, controller: bool, urdf_xml: str | N
         payload, scale = _payload(cm["payload_mass"], cm["payload_inertia"]), cm["mass_scale"]
     else:
         pl = scenario["plant"]["payload"]
-        payload, scale = _payload(pl["mass"], pl["inertia"], pl["offset"]), scenario["plant"]["mass_scale"]
+        payload = None if pl["use_urdf"] else _payload(pl["mass"], pl["inertia"], pl["offset"])
+        scale = scenario["plant"]["mass_scale"]
     return RobotModel.from_urdf(
         robot["urdf"],
         payload=payload,

@@ -121,7 +121,12 @@ def test_robustness_grid_changes_only_the_named_parameters() -> None:
     assert len(rows) == 10 and len(jobs) == 20
     heavy = next(j for j in jobs if j.name == "payload 0.5 kg, mode 15 Hz|model-correction")
     s = heavy.scenario
-    assert s["plant"]["payload"] == {"mass": 0.5, "inertia": pytest.approx(2.5e-3), "offset": 0.0}
+    assert s["plant"]["payload"] == {
+        "mass": 0.5,
+        "inertia": pytest.approx(2.5e-3),
+        "offset": 0.0,
+        "use_urdf": False,
+    }
     assert s["plant"]["flex"]["frequency_hz"] == 15.0 and s["controller"]["feedback"] == "model-correction"
     assert s["controller"]["model"] == base["controller"]["model"]  # the payload stays unknown
     rotational = next(j for j in jobs if j.name.startswith("rotational") and j.name.endswith("conventional"))

@@ -7,6 +7,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -197,3 +198,28 @@ def test_bench_reports_the_performance_figures(cli) -> None:
         assert figures[key] > 0
     run = figures["paper_run"]
     assert run["integrator"] == "ode:dop853" and run["rhs_per_tick"] > 1 and run["real_time_factor"] > 0
+
+
+def test_payload_from_the_urdf_or_from_the_scenario(cli, tmp_path) -> None:
+    """A payload URDF carries its payload into the plant when plant.payload.use_urdf is set."""
+    from ddrobot import scenario as sc
+    from ddrobot.simulation import build_plant
+
+    urdf = tmp_path / "heavy.urdf"
+    assert (
+        cli(
+            "info", "--payload-mass", "0.5", "--payload-inertia", "2.5e-3", "--write-urdf", str(urdf)
+        ).returncode
+        == 0
+    )
+    theta = np.array([1.2, -1.0])
+    from_urdf = build_plant(sc.resolve({}, {"robot.urdf": str(urdf), "plant.payload.use_urdf": True}))
+    from_scenario = build_plant(sc.resolve({}, {"plant.payload.mass": 0.5, "plant.payload.inertia": 2.5e-3}))
+    replaced = build_plant(sc.resolve({}, {"robot.urdf": str(urdf)}))  # the scenario's 0.058 kg wins
+    default = build_plant(sc.resolve({}))
+    np.testing.assert_allclose(
+        from_urdf.model.mass_matrix(theta), from_scenario.model.mass_matrix(theta), rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        replaced.model.mass_matrix(theta), default.model.mass_matrix(theta), rtol=1e-12
+    )

@@ -272,6 +272,11 @@ class RobotModel:
         return jq[:2] @ self.T
 
     @property
+    def is_radial_arm(self) -> bool:
+        """True for the belt-driven two-motor arm, which has radial kinematics."""
+        return self._arm is not None
+
+    @property
     def arm(self) -> RadialArm:
         """Radial-arm geometry (only for the belt-driven two-motor arm)."""
         if self._arm is None:

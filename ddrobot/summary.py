@@ -14,7 +14,7 @@ DEFAULT_RADIUS = 0.45  # m, mid-stroke of the paper's 0.2 → 0.7 m move
 
 def default_theta(model: RobotModel) -> np.ndarray:
     """θ at r = 0.45 m, direction 0 for the radial arm; zeros for other robots (rad)."""
-    if model.spec.drive == "absolute" and model.nq == 2:
+    if model.is_radial_arm:
         return model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
     return np.zeros(model.nq)
 
@@ -34,7 +34,7 @@ def payload_of(model: RobotModel) -> dict[str, float]:
 def model_summary(model: RobotModel, theta: np.ndarray | None = None) -> dict[str, Any]:
     """Plain-data summary: mass matrix, eq. (8)–(9) coefficients, wafer position, payload."""
     theta = default_theta(model) if theta is None else np.asarray(theta, dtype=float)
-    radial = model._arm is not None
+    radial = model.is_radial_arm
     r, direction = model.radial_position(theta) if radial else (None, None)
     return {
         "urdf": model.spec.urdf_path,

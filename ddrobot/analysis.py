@@ -26,10 +26,10 @@ from scipy import signal
 from controllers import FEEDBACK_VARIANTS, DiscreteSystem
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
+from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.plant import Friction
 from ddrobot.results import write_json
 from ddrobot.simulation import build_plant, build_robot, build_servo
-from ddrobot.summary import DEFAULT_RADIUS
 
 ESTIMATE_NAMES = ("raw", "filtered", "observed", "synthetic", "notch")
 
@@ -47,7 +47,7 @@ def estimator_response(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[s
     """
     true_model = build_robot(scenario, controller=False)
     ctrl_model = build_robot(scenario, controller=True)
-    theta0 = true_model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+    theta0 = true_model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
     rho = np.diag(np.linalg.solve(ctrl_model.mass_matrix(theta0), true_model.mass_matrix(theta0)))
     estimator = build_servo(scenario, ctrl_model).estimator
     omega = 2 * np.pi * np.asarray(freqs_hz)
@@ -73,7 +73,7 @@ def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
                                           ripple=None, load=None, torque_limit=None),
     )  # fmt: skip
     n = plant.n
-    theta0 = plant.model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+    theta0 = plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
     a = linear.linearize(theta0)
     y0 = linear.initial_state(theta0)
     # ∂rhs/∂τ; with a current-loop lag the command enters through the lag state, as the rhs has it
@@ -249,12 +249,12 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     plant = build_plant(scenario)
     summary = {
         "schema": "ddrobot.analysis/1",
-        "configuration": f"at rest at r = {DEFAULT_RADIUS} m, direction 0",
+        "configuration": f"at rest at r = {MID_STROKE_RADIUS} m, direction 0",
         "model_ratio": resp["model_ratio"].tolist(),
         "estimators_with_model_error": estimators,
         "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
         "natural_frequencies_hz": plant.natural_frequencies(
-            plant.model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+            plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
         ),
         "firmware": {
             "dt_s": dt,

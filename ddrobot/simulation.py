@@ -27,13 +27,12 @@ from controllers import (
 from ddrobot.errors import InputError
 from ddrobot.flex import FlexibleDrive
 from ddrobot.integrate import IntegrationError, Stepper
-from ddrobot.kinematics import wafer_motion
+from ddrobot.kinematics import MID_STROKE_RADIUS, wafer_motion
 from ddrobot.metrics import ESTIMATES, compute_metrics
 from ddrobot.model import RobotModel
 from ddrobot.payload import Payload
 from ddrobot.plant import Friction, LoadDisturbance, Plant, PlantParams, Ripple
 from ddrobot.sensors import Encoder
-from ddrobot.summary import DEFAULT_RADIUS
 from ddrobot.trajectory import Reference, build_move
 
 HZ = 2 * np.pi  # rad/s per Hz
@@ -81,7 +80,7 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
             link = model.without_rotors()
             flex = FlexibleDrive.from_frequency(
                 link,
-                link.inverse_kinematics(DEFAULT_RADIUS, 0.0),
+                link.inverse_kinematics(MID_STROKE_RADIUS, 0.0),
                 HZ * p["flex"]["frequency_hz"],
                 p["flex"]["damping"],
             )
@@ -178,7 +177,7 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
         "diverged_at_s": diverged_at,
         "stopped_on_saturation_at_s": saturated_at,
         "natural_frequencies_hz": plant.natural_frequencies(
-            plant.model.inverse_kinematics(DEFAULT_RADIUS, float(ref.direction[0]))
+            plant.model.inverse_kinematics(MID_STROKE_RADIUS, float(ref.direction[0]))
         ),
         "sim_time_s": sim_time,
         "move_time_s": move.duration,

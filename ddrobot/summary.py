@@ -6,16 +6,15 @@ from typing import Any
 
 import numpy as np
 
+from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.model import COEFFICIENT_NAMES, RobotModel
 from ddrobot.urdf_io import find_link, link_inertial, parse_urdf
-
-DEFAULT_RADIUS = 0.45  # m, mid-stroke of the paper's 0.2 → 0.7 m move
 
 
 def default_theta(model: RobotModel) -> np.ndarray:
     """θ at r = 0.45 m, direction 0 for the radial arm; zeros for other robots (rad)."""
     if model.is_radial_arm:
-        return model.inverse_kinematics(DEFAULT_RADIUS, 0.0)
+        return model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
     return np.zeros(model.nq)
 
 

@@ -183,7 +183,7 @@ def _bode_figure(resp: dict[str, Any], path: Path) -> None:
         for name, h in resp["model_error"].items():
             colour, ls = styles[name]
             axes[0, motor].semilogx(f, 20 * np.log10(np.abs(h[motor])), color=colour, ls=ls, label=name)
-            axes[1, motor].semilogx(f, np.degrees(np.angle(h[motor])), color=colour, ls=ls)
+            axes[1, motor].semilogx(f, np.degrees(np.unwrap(np.angle(h[motor]))), color=colour, ls=ls)
         axes[0, motor].set_title(f"motor {motor + 1}: estimate / true velocity (model ratio "
                                  f"{resp['model_ratio'][motor]:.3f})")  # fmt: skip
         axes[0, motor].set_ylim(-20, 10)
@@ -215,6 +215,12 @@ def _pole_figure(poles: dict[str, np.ndarray], path: Path) -> None:
     for name, z in poles.items():
         for a in (ax, zoom):
             a.scatter(z.real, z.imag, s=18, marker=markers[name], label=name, alpha=0.7)
+    outside = {name: int(np.sum(np.abs(z) > 1.6)) for name, z in poles.items()}
+    note = ", ".join(f"{name}: {k}" for name, k in outside.items() if k)
+    ax.set_xlim(-1.6, 1.6)
+    ax.set_ylim(-1.6, 1.6)
+    if note:
+        ax.text(-1.55, -1.5, f"poles beyond |z| = 1.6 (not shown): {note}", fontsize=8)
     zoom.set_xlim(0.85, 1.05)
     zoom.set_ylim(-0.12, 0.12)
     ax.set_title("closed-loop poles (z-plane)")

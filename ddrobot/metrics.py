@@ -58,8 +58,8 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
     ----------
     log : dict
         ``t``, ``theta_ref``, ``theta_rotor``, ``dtheta_rotor``, ``velocity_<estimate>``, ``tau``,
-        ``saturated``, ``twist``, ``wafer``, ``wafer_target``-relative ``wafer_distance``,
-        ``wafer_error``, ``wafer_acc`` as written by the simulation loop.
+        ``saturated``, ``twist``, ``wafer_distance`` (m, to the target), ``wafer_error`` (m, to the
+        reference) and ``wafer_acc`` (m/s²), as the simulation loop logs them.
     move_end_s : float
         End of the commanded move, s.
     wafer_friction : float

@@ -19,17 +19,6 @@ from ddrobot.flex import FlexibleDrive, free_modes, locked_rotor_modes
 from ddrobot.model import RobotModel
 
 
-def _per_motor(name: str, value: float | list[float], n: int, minimum: float = 0.0) -> np.ndarray:
-    arr = (
-        np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
-        if np.ndim(value) == 0
-        else (np.asarray(value, dtype=float))
-    )
-    if arr.shape != (n,) or np.any(~np.isfinite(arr)) or np.any(arr < minimum):
-        raise InputError(f"{name}: {np.asarray(value).tolist()} is not allowed; give {n} values ≥ {minimum}")
-    return arr
-
-
 @dataclass(frozen=True)
 class Friction:
     """Rotor-side friction: Coulomb (N m, smoothed by tanh over ``smoothing`` rad/s) + viscous (N m s/rad)."""

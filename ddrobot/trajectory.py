@@ -26,7 +26,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from ddrobot.errors import InputError
-from ddrobot.kinematics import RadialArm
+from ddrobot.kinematics import RadialArm, polar_motion
 
 KINDS = ("radial", "rotational", "sequence")
 PROFILES = ("minimum-jerk", "s-curve")
@@ -354,17 +354,15 @@ class Move(ABC):
         self.check_workspace(arm)
         path = self.path(t)
         theta, dtheta, ddtheta = arm.inverse_derivatives(*path)
-        r, dr, ddr, d, dd, ddd = (x[:, None] for x in path)
-        e = np.hstack([np.cos(d), np.sin(d)])
-        e_perp = np.hstack([-np.sin(d), np.cos(d)])
+        position, velocity, acceleration = polar_motion(*path)
         return Reference(
             t=t,
             theta=theta,
             dtheta=dtheta,
             ddtheta=ddtheta,
-            wafer_position=r * e,
-            wafer_velocity=dr * e + r * dd * e_perp,
-            wafer_acceleration=(ddr - r * dd**2) * e + (2 * dr * dd + r * ddd) * e_perp,
+            wafer_position=position,
+            wafer_velocity=velocity,
+            wafer_acceleration=acceleration,
             radius=path.radius,
             direction=path.direction,
         )

@@ -3,15 +3,25 @@
 from __future__ import annotations
 
 import base64
+import contextlib
+import fcntl
+import io
+import json
+import os
+import queue
 import re
+import select
 import shutil
 import signal
 import subprocess
 import sys
+import threading
+import time
 import tomllib
 import urllib.error
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import meshcat.transformations as tf
 import numpy as np
@@ -32,10 +42,6 @@ SHORT = {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.2}
 DURATION = 0.7  # s of simulated motion in the SHORT runs
 T = np.array([[1.0, 0.0], [-1.0, 1.0]])  # q = T θ for the belt-driven arm (DESIGN §2)
 CHROMIUM = shutil.which("chromium")
-needs_chromium = pytest.mark.skipif(
-    CHROMIUM is None,
-    reason="headless Chromium is not installed (Debian package `chromium`; .ci/run installs it)",
-)
 
 
 @pytest.fixture(scope="module")
@@ -252,32 +258,223 @@ def test_no_server_at_zmq_url(results: dict[str, Path], capsys: pytest.CaptureFi
 
 
 # --------------------------------------------------------------------------- in a real browser
-def _screenshot(url: str, budget_ms: int, tmp_path: Path) -> np.ndarray:
-    """RGB pixels of headless Chromium's screenshot of ``url`` after ``budget_ms`` of virtual time."""
-    from PIL import Image
+# Headless Chromium is driven over the DevTools protocol on a pipe (--remote-debugging-pipe, no
+# Python dependency): load the page, wait until Meshcat has applied every command of the scene,
+# pause the animation and seek it to a chosen time, then screenshot. No virtual-time budget: it is
+# not animation time (Meshcat's animation advances once per rendered frame, and under virtual time
+# the frames come at the machine's real pace). Nothing depends on the machine's speed, and every
+# exchange with the browser has a deadline.
+IN_CI = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+BROWSER_DEADLINE_S = 60.0  # a hung browser fails the test this long after it was started
+SERVER_START_S = 60.0  # `ddrobot play` prints its URL within this long, or the test fails
+WINDOW = (800, 600)  # CSS pixels of the screenshots
+EARLY, LATE = 0.05, 0.6  # s of simulated time shown: the move has just begun / has ended (SHORT)
 
-    png = tmp_path / f"shot-{budget_ms}.png"
-    for attempt in range(3):  # headless Chromium now and then hangs at start-up: retry, fresh profile
-        profile = tmp_path / f"profile-{budget_ms}-{attempt}"
+# Runs before the page's scripts: counts the commands Meshcat applies, by wrapping the viewer's
+# handle_command as the page's `var viewer = new MeshCat.Viewer(...)` stores it.
+_COUNT_COMMANDS = """(() => {
+    let viewer;
+    window.__ddrobot_applied = 0;
+    Object.defineProperty(window, "viewer", {
+        configurable: true,
+        get: () => viewer,
+        set: (v) => {
+            viewer = v;
+            const handle = v.handle_command.bind(v);
+            v.handle_command = (cmd) => {
+                const out = handle(cmd);
+                window.__ddrobot_applied += 1;
+                return out;
+            };
+        },
+    });
+})();"""
+# Pause the animation, seek it to animation time t (s: what the "time" slider does), render now.
+_SEEK = """((t) => {
+    const animator = viewer.animator;
+    animator.pause();
+    animator.seek(t);
+    animator.display_progress(t);
+    viewer.render();
+    return animator.actions.map((action) => action.time);
+})(%r)"""
+
+
+@pytest.fixture
+def chromium() -> str:
+    """The headless Chromium executable; missing, the test skips, or fails when CI=true."""
+    if CHROMIUM is None:
+        reason = "headless Chromium is not installed (Debian package `chromium`; .ci/run installs it)"
+        if IN_CI:
+            pytest.fail(f"{reason}; CI is set, so the browser tests must run")
+        pytest.skip(reason)
+    return CHROMIUM
+
+
+class _Chromium:
+    """A headless Chromium on the DevTools protocol (fds 3 and 4 of the browser, NUL-framed JSON).
+
+    Every call waits at most until ``deadline_s`` after start-up, then raises TimeoutError; the
+    browser (its whole process group) is killed on ``close`` / leaving the ``with`` block.
+    """
+
+    def __init__(self, executable: str, profile: Path, deadline_s: float = BROWSER_DEADLINE_S) -> None:
+        self.deadline_s, self.deadline = deadline_s, time.monotonic() + deadline_s
+        self.log = profile.with_name(profile.name + ".log")
+        self._id = 0
+        self._buffer = bytearray()
+        # Protocol pipes on fds ≥ 10 (close-on-exec), so that dup2 onto 3 and 4 cannot clobber them.
+        fds = os.pipe() + os.pipe()
+        commands_r, self._commands, self._replies, replies_w = (
+            fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 10) for fd in fds
+        )
+        for fd in fds:
+            os.close(fd)
+
+        def protocol_fds() -> None:  # in the child, before exec: only dup2 (async-signal-safe)
+            os.dup2(commands_r, 3)
+            os.dup2(replies_w, 4)
+
         try:
-            subprocess.run(
-                [
-                    CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                    "--no-first-run", "--disable-background-networking", "--disable-component-update",
-                    "--disable-sync",
-                    "--disable-dev-shm-usage", "--enable-unsafe-swiftshader", f"--user-data-dir={profile}",
-                    "--window-size=800,600", f"--virtual-time-budget={budget_ms}", f"--screenshot={png}", url,
-                ],
-                capture_output=True,
-                timeout=45,
-                check=False,
-            )  # fmt: skip
-        except subprocess.TimeoutExpired:
-            continue
-        if png.is_file():
-            break
-    assert png.is_file(), f"Chromium wrote no screenshot of {url}"
-    return np.asarray(Image.open(png).convert("RGB")).astype(int)
+            with self.log.open("wb") as log:
+                self.proc = subprocess.Popen(
+                    [
+                        executable, "--headless", "--no-sandbox", "--disable-gpu",
+                        "--enable-unsafe-swiftshader", "--disable-dev-shm-usage", "--no-first-run",
+                        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                        "--disable-breakpad", "--disable-crash-reporter",
+                        "--remote-debugging-pipe", f"--user-data-dir={profile}",
+                        f"--window-size={WINDOW[0]},{WINDOW[1]}", "about:blank",
+                    ],
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=log,
+                    close_fds=False,  # keep 3 and 4; Python's own descriptors are close-on-exec anyway
+                    preexec_fn=protocol_fds,
+                    start_new_session=True,  # its own process group: close() kills all its processes
+                )  # fmt: skip
+        finally:
+            os.close(commands_r)
+            os.close(replies_w)
+
+    def __enter__(self) -> _Chromium:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the browser: Browser.close (5 s), then kill what is left of its process group."""
+        if self.proc.poll() is None:
+            self.deadline = min(self.deadline, time.monotonic() + 5)
+            with contextlib.suppress(OSError, RuntimeError, TimeoutError):
+                self.call("Browser.close")
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout=max(0.1, self.deadline - time.monotonic()))
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.proc.pid, signal.SIGKILL)  # the group it leads: hung helpers too
+        self.proc.wait(timeout=10)
+        for fd in (self._commands, self._replies):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _fail(self, what: str) -> str:
+        tail = self.log.read_text(errors="replace")[-2000:] if self.log.exists() else ""
+        return f"{what}; Chromium's output ends:\n{tail}"
+
+    def _receive(self, method: str) -> dict:
+        while b"\0" not in self._buffer:
+            left = self.deadline - time.monotonic()
+            if left <= 0 or not select.select([self._replies], [], [], left)[0]:
+                raise TimeoutError(self._fail(f"{method}: no answer within {self.deadline_s} s of start"))
+            chunk = os.read(self._replies, 1 << 20)
+            if not chunk:
+                raise RuntimeError(self._fail(f"{method}: Chromium closed the protocol pipe (it exited)"))
+            self._buffer += chunk
+        end = self._buffer.index(b"\0")
+        message = json.loads(self._buffer[:end])
+        del self._buffer[: end + 1]
+        return message
+
+    def call(self, method: str, session: str | None = None, **params: Any) -> dict:
+        """Send one protocol command and return its result (events in between are dropped)."""
+        self._id += 1
+        message = {"id": self._id, "method": method, "params": params}
+        if session is not None:
+            message["sessionId"] = session
+        if not select.select([], [self._commands], [], max(0.0, self.deadline - time.monotonic()))[1]:
+            raise TimeoutError(self._fail(f"{method}: Chromium does not read its commands"))
+        os.write(self._commands, json.dumps(message).encode() + b"\0")  # small: fits the pipe at once
+        while True:
+            reply = self._receive(method)
+            if reply.get("id") == self._id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply["result"]
+
+    def open(self, url: str) -> str:
+        """Load ``url`` in a new tab of WINDOW's size, counting Meshcat's commands; its session id."""
+        target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        session = self.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
+        self.call("Page.enable", session)
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            session,
+            width=WINDOW[0],
+            height=WINDOW[1],
+            deviceScaleFactor=1,
+            mobile=False,
+        )
+        self.call("Page.addScriptToEvaluateOnNewDocument", session, source=_COUNT_COMMANDS)
+        navigation = self.call("Page.navigate", session, url=url)
+        assert "errorText" not in navigation, f"Chromium cannot load {url}: {navigation['errorText']}"
+        return session
+
+    def evaluate(self, session: str, expression: str) -> Any:
+        """The JSON value of a JavaScript expression in the page (promises are awaited)."""
+        result = self.call(
+            "Runtime.evaluate", session, expression=expression, returnByValue=True, awaitPromise=True
+        )
+        if "exceptionDetails" in result:
+            raise RuntimeError(f"{expression[:80]!r} threw in the page: {result['exceptionDetails']}")
+        return result["result"].get("value")
+
+    def wait_for(self, session: str, expression: str, what: str) -> None:
+        """Poll ``expression`` until it is true; TimeoutError (with ``what``) at the deadline."""
+        while not self.evaluate(session, expression):
+            if time.monotonic() > self.deadline:
+                raise TimeoutError(self._fail(f"{what} not within {self.deadline_s} s of start"))
+            time.sleep(0.05)
+
+    def screenshot(self, session: str) -> np.ndarray:
+        """RGB pixels of the tab, shape (height, width, 3)."""
+        from PIL import Image
+
+        png = base64.b64decode(self.call("Page.captureScreenshot", session, format="png")["data"])
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+
+
+def _shots(browser: _Chromium, url: str, n_commands: int, speed: float) -> list[np.ndarray]:
+    """Screenshots of the Meshcat page at ``url`` showing simulated times EARLY and LATE.
+
+    Waits until the page has applied its scene's ``n_commands`` commands, then poses the robot by
+    seeking the paused animation (animation time = simulated time / speed).
+    """
+    session = browser.open(url)
+    browser.wait_for(
+        session,
+        f"window.__ddrobot_applied >= {n_commands} && viewer.animator.actions.length > 0",
+        f"Meshcat's scene ({n_commands} commands) at {url}",
+    )
+    duration = browser.evaluate(session, "viewer.animator.duration")
+    shots = []
+    for t in (EARLY / speed, LATE / speed):
+        assert 0 < t < duration, (t, duration)
+        shown = browser.evaluate(session, _SEEK % t)
+        assert shown and np.allclose(shown, t, rtol=0, atol=1e-9), f"seek to {t} s: actions at {shown}"
+        shots.append(browser.screenshot(session))
+    assert shots[0].shape == (WINDOW[1], WINDOW[0], 3)
+    return shots
 
 
 def _assert_robot_moves_in_colour(early: np.ndarray, late: np.ndarray) -> None:
@@ -291,31 +488,56 @@ def _assert_robot_moves_in_colour(early: np.ndarray, late: np.ndarray) -> None:
         assert orange.mean() > 0.002 and green.mean() > 0.002, "the robot's colours are not on screen"
 
 
-@needs_chromium
-def test_offline_html_in_chromium(results: dict[str, Path], tmp_path: Path) -> None:
-    html = playback.write_html([results["model-correction"]], tmp_path / "play.html", speed=0.5)
-    url = html.resolve().as_uri()
-    _assert_robot_moves_in_colour(_screenshot(url, 200, tmp_path), _screenshot(url, 1500, tmp_path))
+def test_offline_html_in_chromium(results: dict[str, Path], tmp_path: Path, chromium: str) -> None:
+    speed = 0.5
+    html = playback.write_html([results["model-correction"]], tmp_path / "play.html", speed=speed)
+    n_commands = len(_commands(html.read_text()))
+    with _Chromium(chromium, tmp_path / "profile") as browser:
+        early, late = _shots(browser, html.resolve().as_uri(), n_commands, speed)
+    _assert_robot_moves_in_colour(early, late)
 
 
-@needs_chromium
-def test_live_server_in_chromium(results: dict[str, Path], tmp_path: Path) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "ddrobot.cli", "play", str(results["model-correction"]), "--speed", "0.1"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+def _lines(stream: io.TextIOBase) -> queue.Queue[str | None]:
+    """The lines of ``stream`` as they come (None at its end), read by a daemon thread."""
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def pump() -> None:
+        for line in stream:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return lines
+
+
+def test_live_server_in_chromium(results: dict[str, Path], tmp_path: Path, chromium: str) -> None:
+    speed = 0.1
+    reference = playback.write_html([results["model-correction"]], tmp_path / "same.html", speed=speed)
+    n_commands = len(_commands(reference.read_text()))  # the server sends the same scene
+    stderr = tmp_path / "play.stderr"
+    command = ["play", str(results["model-correction"]), "--speed", str(speed)]
+    with stderr.open("w") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "ddrobot.cli", *command],
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+        )
     try:
-        line = proc.stdout.readline()
-        assert line.startswith("meshcat"), line + proc.stderr.read()
+        try:
+            line = _lines(proc.stdout).get(timeout=SERVER_START_S)
+        except queue.Empty:
+            pytest.fail(f"`ddrobot play` printed nothing in {SERVER_START_S} s:\n{stderr.read_text()}")
+        assert line is not None and line.startswith("meshcat"), f"{line!r}\n{stderr.read_text()}"
         url = line.split()[1]
-        _assert_robot_moves_in_colour(_screenshot(url, 500, tmp_path), _screenshot(url, 5000, tmp_path))
+        with _Chromium(chromium, tmp_path / "profile") as browser:
+            early, late = _shots(browser, url, n_commands, speed)
+        _assert_robot_moves_in_colour(early, late)
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0, proc.stderr.read()
+        assert proc.wait(timeout=20) == 0, stderr.read_text()
         with pytest.raises(urllib.error.URLError):
             urllib.request.urlopen(url, timeout=5)  # the server stopped with the command
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.wait()
+            proc.wait(timeout=10)

@@ -1,4 +1,8 @@
-"""scipy integration of the plant over one servo period with the torque held (zero-order hold)."""
+"""Integration of the plant over one servo period with the torque held (zero-order hold).
+
+``"rk4"``: fixed-step classical Runge–Kutta, ``substeps`` steps per period (the default; the
+compiled loop runs the same scheme). The scipy methods are the adaptive references.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,8 @@ from ddrobot.errors import InputError
 
 SOLVE_IVP_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 ODE_METHODS = ("ode:dopri5", "ode:dop853", "ode:lsoda", "ode:vode")
-INTEGRATORS = SOLVE_IVP_METHODS + ODE_METHODS
+FIXED_STEP = ("rk4",)
+INTEGRATORS = FIXED_STEP + SOLVE_IVP_METHODS + ODE_METHODS
 
 Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
@@ -21,13 +26,14 @@ class IntegrationError(RuntimeError):
 
 
 class Stepper:
-    """Advances y over [t, t + dt] with the input u held, by a named scipy integrator.
+    """Advances y over [t, t + dt] with the input u held, by a named integrator.
 
-    ``"RK45"`` etc. go through ``scipy.integrate.solve_ivp``; ``"ode:dopri5"`` etc. through
-    ``scipy.integrate.ode`` (a compiled loop: lower overhead per servo period).
+    ``"rk4"``: ``substeps`` classical RK4 steps; ``"RK45"`` etc. go through
+    ``scipy.integrate.solve_ivp``; ``"ode:dopri5"`` etc. through ``scipy.integrate.ode`` (a
+    compiled loop: lower overhead per servo period). ``rtol``/``atol`` apply to scipy's methods.
     """
 
-    def __init__(self, rhs: Rhs, method: str, rtol: float, atol: float) -> None:
+    def __init__(self, rhs: Rhs, method: str, rtol: float, atol: float, substeps: int = 2) -> None:
         if method not in INTEGRATORS:
             raise InputError(
                 f"sim.integrator: {method!r} is not allowed; use one of {', '.join(INTEGRATORS)}"
@@ -35,7 +41,9 @@ class Stepper:
         for name, tol in (("sim.rtol", rtol), ("sim.atol", atol)):
             if not (np.isfinite(tol) and 0 < tol < 1):
                 raise InputError(f"{name}: {tol!r} is not allowed; 0 < tolerance < 1")
-        self.method, self.rtol, self.atol = method, rtol, atol
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise InputError(f"sim.substeps: {substeps!r} is not allowed; a whole number ≥ 1")
+        self.method, self.rtol, self.atol, self.substeps = method, rtol, atol, substeps
         self.evaluations = 0  # right-hand-side calls so far (the cost driver)
         self._rhs = rhs
         self._u = np.zeros(0)
@@ -51,6 +59,8 @@ class Stepper:
 
     def step(self, t: float, y: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         """The state at t + dt (s) from y at t with input u held."""
+        if self.method == "rk4":
+            return self._rk4(t, y, u, dt)
         if self._ode is not None:
             self._u = u
             self._ode.set_initial_value(y, t)
@@ -64,3 +74,15 @@ class Stepper:
         if sol.status < 0:
             raise IntegrationError(f"{self.method} failed at t = {t:.6f} s: {sol.message}")
         return sol.y[:, -1]
+
+    def _rk4(self, t: float, y: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        h = dt / self.substeps
+        y = np.array(y, dtype=float)
+        for s in range(self.substeps):
+            ts = t + s * h
+            k1 = self.rhs(ts, y, u)
+            k2 = self.rhs(ts + 0.5 * h, y + 0.5 * h * k1, u)
+            k3 = self.rhs(ts + 0.5 * h, y + 0.5 * h * k2, u)
+            k4 = self.rhs(ts + h, y + h * k3, u)
+            y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return y

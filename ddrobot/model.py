@@ -11,6 +11,7 @@ Rotor inertias are added here, never as Pinocchio armature (which would act on r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -160,7 +161,7 @@ class RobotModel:
             )
             wafer_handler = drive == "absolute" and n_motors == len(TABLE_I_ROTOR_INERTIA)
             rotor_inertia = TABLE_I_ROTOR_INERTIA if wafer_handler else (0.0,) * n_motors
-        spec = ModelSpec(
+        return cls.from_spec(ModelSpec(
             urdf_xml=xml,
             urdf_path=str(p),
             payload=payload,
@@ -169,12 +170,20 @@ class RobotModel:
             tool_frame=tool_frame,
             mass_scale=float(mass_scale),
             package_dirs=tuple(str(d) for d in package_dirs),
-        )
-        return cls(spec)
+        ))
+
+    @classmethod
+    def from_spec(cls, spec: ModelSpec) -> RobotModel:
+        """The model of a spec, shared with earlier requests for the same spec in this process.
+
+        A RobotModel is immutable (its ``pin.Data`` is scratch space), so the runs of a sweep that
+        share an arm share one model instead of parsing the URDF again for every run.
+        """
+        return _cached_model(spec)
 
     def without_rotors(self) -> RobotModel:
         """The same arm with zero rotor inertia: the link side of a flexible drive."""
-        return RobotModel(dataclasses.replace(self.spec, rotor_inertia=(0.0,) * self.nq))
+        return RobotModel.from_spec(dataclasses.replace(self.spec, rotor_inertia=(0.0,) * self.nq))
 
     def _radial_arm(self) -> RadialArm:
         model = self.pin_model
@@ -292,3 +301,8 @@ class RobotModel:
     def inverse_kinematics(self, r: float, direction: float = 0.0) -> np.ndarray:
         """Motor angles θ (rad) on the robot's branch for radial position r (m) and direction (rad)."""
         return self.arm.inverse(float(r), float(direction))
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_model(spec: ModelSpec) -> RobotModel:
+    return RobotModel(spec)

@@ -68,7 +68,9 @@ DEFAULTS: dict[str, Any] = {
         "settle_s": 0.5,
     },
     "sim": {
-        "integrator": "ode:dop853",
+        "integrator": "rk4",  # fixed-step RK4; scipy's methods (e.g. "ode:dop853") are the references
+        "substeps": 2,  # RK4 steps per servo period
+        "engine": "auto",  # compiled kernels for rk4, else the python loop
         "rtol": 1e-6,
         "atol": 1e-8,
         "max_velocity": 100.0,  # rad/s: a faster rotor means the loop diverged

@@ -47,10 +47,17 @@ class Encoder:
         return np.random.default_rng(self.seed)
 
     def read(self, angle: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Encoder reading (rad) of the true rotor angle (rad)."""
+        """Encoder reading (rad) of the true rotor angle (rad); draws the noise from ``rng``."""
+        angle = np.asarray(angle, dtype=float)
+        draws = rng.standard_normal(angle.shape) if self.noise_counts > 0 and self.counts_per_rev else None
+        return self.quantize(angle, draws)
+
+    def quantize(self, angle: np.ndarray, draws: np.ndarray | None) -> np.ndarray:
+        """Encoder reading (rad) of the true rotor angle (rad) given standard-normal noise draws
+        (one per motor; ignored without noise). The compiled loop computes the same expression."""
         if self.counts_per_rev == 0:
             return np.array(angle, dtype=float)
         counts = np.asarray(angle) / self.resolution
         if self.noise_counts > 0:
-            counts = counts + self.noise_counts * rng.standard_normal(counts.shape)
+            counts = counts + self.noise_counts * draws
         return np.round(counts) * self.resolution

@@ -1,7 +1,10 @@
 """The closed loop of Fig. 2: trajectory → motion controller → plant → encoder → velocity estimators.
 
-The plant is integrated by scipy over each servo period with the torque held (zero-order hold);
-the controller sees only encoder readings. A diverging loop stops early and is reported.
+The plant is integrated over each servo period with the torque held (zero-order hold); the
+controller sees only encoder readings. A diverging loop stops early and is reported. Two engines
+run the same loop: ``compiled`` (numba kernels, RK4 with substeps: the default) and ``python``
+(``ServoController.step`` + ``Plant.rhs`` under any :class:`~ddrobot.integrate.Stepper`
+method, scipy's adaptive integrators included: the reference).
 """
 
 from __future__ import annotations
@@ -24,7 +27,10 @@ from controllers import (
     StateObserver,
     VelocityEstimator,
 )
+from ddrobot import fast_loop as fl
+from ddrobot import kernels
 from ddrobot.errors import InputError
+from ddrobot.fast_dynamics import UnsupportedModel
 from ddrobot.flex import FlexibleDrive
 from ddrobot.integrate import IntegrationError, Stepper
 from ddrobot.kinematics import MID_STROKE_RADIUS, wafer_motion
@@ -163,16 +169,27 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
     move = build_move(traj)
     n_ticks = int(round((move.duration + settle) / dt)) + 1
     ref = move.sample(np.arange(n_ticks) * dt, plant.model.arm)
-    stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"])
-    limits = StopRules(sim["max_velocity"], sim["max_twist"], sim["stop_on_saturation"])
-    log, n_done, diverged_at, saturated_at = _run_loop(
-        plant, servo, encoder, stepper, ref, dt, c["delay_samples"], limits, progress
-    )
-    frame = _timeseries(log, ref, plant, n_done)
+    rules = StopRules(sim["max_velocity"], sim["max_twist"], sim["stop_on_saturation"])
+    loop_args = {"plant": plant, "servo": servo, "encoder": encoder, "ref": ref, "dt": dt,
+                 "delay": c["delay_samples"], "rules": rules, "progress": progress}  # fmt: skip
+    engine = choose_engine(sim)
+    if engine == "compiled":
+        try:
+            loop = run_compiled_loop(**loop_args, substeps=sim["substeps"])
+        except UnsupportedModel:
+            if sim["engine"] == "compiled":
+                raise
+            engine = "python"
+    if engine == "python":
+        stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"], sim["substeps"])
+        loop = _run_loop(**loop_args, stepper=stepper)
+    log, n_done = loop.log, loop.ticks
+    diverged_at, saturated_at = loop.diverged_at, loop.saturated_at
+    frame, arrays = _timeseries(log, ref, plant, n_done)
     sim_time = float(frame["t"].iloc[-1])
     metrics = {
         "feedback": c["feedback"],
-        **compute_metrics(_arrays(frame), move.duration, scenario["plant"]["wafer_friction"]),
+        **compute_metrics(arrays, move.duration, scenario["plant"]["wafer_friction"]),
         "diverged": diverged_at is not None,
         "diverged_at_s": diverged_at,
         "stopped_on_saturation_at_s": saturated_at,
@@ -181,7 +198,8 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
         ),
         "sim_time_s": sim_time,
         "move_time_s": move.duration,
-        "rhs_evaluations_per_tick": stepper.evaluations / max(n_done - 1, 1),
+        "engine": engine,
+        "rhs_evaluations_per_tick": loop.rhs_evaluations / max(n_done - 1, 1),
         "wall_time_s": time.perf_counter() - wall0,
     }
     metrics["real_time_factor"] = sim_time / metrics["wall_time_s"]
@@ -199,7 +217,90 @@ class StopRules:
     stop_on_saturation: bool = False
 
 
+ENGINES = ("auto", "compiled", "python")
+
+
+def choose_engine(sim: dict[str, Any]) -> str:
+    """``compiled`` or ``python`` for the ``sim`` table (``auto``: compiled for rk4)."""
+    engine, integrator = sim["engine"], sim["integrator"]
+    if engine not in ENGINES:
+        raise InputError(f"sim.engine: {engine!r} is not allowed; use one of {', '.join(ENGINES)}")
+    if engine == "compiled" and integrator != "rk4":
+        raise InputError(
+            f"sim.engine: 'compiled' runs sim.integrator = 'rk4', not {integrator!r}; "
+            "scipy's integrators run on the 'python' engine"
+        )
+    if engine == "auto":
+        return "compiled" if integrator == "rk4" else "python"
+    return engine
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """What a closed-loop run produced: per-signal logs (N, n), ticks done, the stop events (s)
+    and the plant right-hand-side evaluations spent."""
+
+    log: dict[str, np.ndarray]
+    ticks: int
+    diverged_at: float | None
+    saturated_at: float | None
+    rhs_evaluations: int
+
+
+def run_compiled_loop(
+    *,
+    plant: Plant,
+    servo: ServoController,
+    encoder: Encoder,
+    ref: Reference,
+    dt: float,
+    delay: int,
+    rules: StopRules,
+    progress: bool,
+    substeps: int,
+) -> LoopResult:
+    """The closed loop in compiled kernels (:mod:`ddrobot.fast_loop`), RK4 with ``substeps``."""
+    n, n_ticks = plant.n, len(ref.t)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise InputError(f"sim.substeps: {substeps!r} is not allowed; a whole number ≥ 1")
+    pk, sk = fl.plant_kernel(plant), fl.servo_kernel(servo, n)
+    y = plant.initial_state(ref.theta[0])
+    noise = fl.noise_stream(encoder, n_ticks, n)
+    state = servo.reset(encoder.quantize(plant.rotor_angle(y), noise[0]))
+    est = np.array(state.estimator.buffer, dtype=float, order="C")
+    dob = np.zeros((n, 3)) if state.motion.dob is None else np.array(state.motion.dob.buffer, order="C")
+    v_prev = np.array(state.motion.v_prev, dtype=float)
+    pending = np.zeros((delay + 1, n))
+    log = np.full((len(fl.LOGGED), n_ticks, n), np.nan)
+    saturated = np.zeros((n_ticks, n), dtype=bool)
+    refs = [np.ascontiguousarray(a, dtype=float) for a in (ref.theta, ref.dtheta, ref.ddtheta)]
+    bar = _progress(n_ticks, progress)
+    k, status, event = 0, kernels.CONTINUE, 0.0
+    while status == kernels.CONTINUE:
+        done, status, event = kernels.run_ticks(
+            k, min(k + fl.CHUNK, n_ticks), dt, substeps, delay, pk, sk, encoder.resolution,
+            float(encoder.noise_counts), noise, *refs, y, est, dob, v_prev, pending,
+            float(rules.max_velocity), float(rules.max_twist), bool(rules.stop_on_saturation),
+            log, saturated,
+        )  # fmt: skip
+        k += done
+        if bar is not None:
+            bar.update(done)
+    if bar is not None:
+        bar.close()
+    logs = {name: log[i] for i, name in enumerate(fl.LOGGED)}
+    logs["saturated"] = saturated
+    return LoopResult(
+        logs,
+        k,
+        event if status == kernels.DIVERGED else None,
+        event if status == kernels.SATURATED else None,
+        4 * substeps * max(k - 1, 0),
+    )
+
+
 def _run_loop(
+    *,
     plant: Plant,
     servo: ServoController,
     encoder: Encoder,
@@ -209,7 +310,8 @@ def _run_loop(
     delay: int,
     rules: StopRules,
     progress: bool,
-) -> tuple[dict[str, np.ndarray], int, float | None, float | None]:
+) -> LoopResult:
+    """The readable loop: ``ServoController.step`` and ``Plant.rhs`` under a :class:`Stepper`."""
     n, n_ticks = plant.n, len(ref.t)
     log = {name: np.full((n_ticks, n), np.nan) for name in MOTOR_SIGNALS}
     log["saturated"] = np.zeros((n_ticks, n), dtype=bool)
@@ -262,7 +364,7 @@ def _run_loop(
             break
     if bar is not None:
         bar.close()
-    return log, k + 1, diverged_at, saturated_at
+    return LoopResult(log, k + 1, diverged_at, saturated_at, stepper.evaluations)
 
 
 def _progress(total: int, enabled: bool) -> Any:
@@ -273,7 +375,11 @@ def _progress(total: int, enabled: bool) -> Any:
     return tqdm(total=total, unit="tick", desc="simulate", leave=False)
 
 
-def _timeseries(log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int) -> pd.DataFrame:
+def _timeseries(
+    log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int
+) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
+    """The time series (one row per tick, per-motor columns ``name.m1`` …) and the same signals
+    as arrays ((N,) or (N, n)) for the metrics."""
     log = {k: v[:n] for k, v in log.items()}
     log["theta_ref"], log["dtheta_ref"], log["ddtheta_ref"] = ref.theta[:n], ref.dtheta[:n], ref.ddtheta[:n]
     log["twist"] = log["theta_rotor"] - log["theta_link"]
@@ -281,11 +387,8 @@ def _timeseries(log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int
         plant.model.arm, log["theta_link"], log["dtheta_link"], log["ddtheta_link"]
     )
     target = ref.wafer_position[-1]
-    columns: dict[str, np.ndarray] = {"t": ref.t[:n]}
-    for name in MOTOR_SIGNALS:
-        for i in range(plant.n):
-            columns[f"{name}.m{i + 1}"] = log[name][:, i]
-    columns.update({
+    scalars = {
+        "t": ref.t[:n],
         "wafer_x": wafer[:, 0], "wafer_y": wafer[:, 1],
         "wafer_ref_x": ref.wafer_position[:n, 0], "wafer_ref_y": ref.wafer_position[:n, 1],
         "wafer_vx": wafer_vel[:, 0], "wafer_vy": wafer_vel[:, 1],
@@ -293,17 +396,11 @@ def _timeseries(log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int
         "wafer_acc": np.linalg.norm(wafer_acc, axis=1),
         "wafer_error": np.linalg.norm(wafer - ref.wafer_position[:n], axis=1),
         "wafer_distance": np.linalg.norm(wafer - target, axis=1),
-    })  # fmt: skip
-    return pd.DataFrame(columns)
-
-
-def _arrays(frame: pd.DataFrame) -> dict[str, np.ndarray]:
-    """Per-motor columns of a time series stacked back to (N, n) arrays."""
-    out: dict[str, np.ndarray] = {}
-    for col in frame.columns:
-        base, _, motor = col.rpartition(".m")
-        if base and motor.isdigit():
-            out.setdefault(base, []).append(frame[col].to_numpy())  # type: ignore[arg-type]
-        else:
-            out[col] = frame[col].to_numpy()
-    return {k: np.stack(v, axis=1) if isinstance(v, list) else v for k, v in out.items()}
+    }  # fmt: skip
+    columns: dict[str, np.ndarray] = {"t": scalars["t"]}
+    for name in MOTOR_SIGNALS:
+        for i in range(plant.n):
+            columns[f"{name}.m{i + 1}"] = log[name][:, i]
+    columns.update({k: v for k, v in scalars.items() if k != "t"})
+    arrays = {**{name: log[name] for name in MOTOR_SIGNALS}, **scalars}
+    return pd.DataFrame(columns, copy=False), arrays

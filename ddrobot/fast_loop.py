@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from controllers import ServoController
+from ddrobot import kernels as k
 from ddrobot.fast_dynamics import tree_of
 from ddrobot.kernels import PlantKernel, ServoKernel
 from ddrobot.model import RobotModel
@@ -46,31 +47,26 @@ def _per_motor(value: Any, n: int) -> np.ndarray:
 def plant_kernel(plant: Plant) -> PlantKernel:
     """Kernel data of a plant (its own parameters; raises UnsupportedModel for exotic joints)."""
     n, p = plant.n, plant.params
-    zero = np.zeros(n)
     flex, fr, rp, ld = plant.flex, p.friction, p.ripple, p.load
-    sine = None if ld is None else ld.sine_amplitude
-    return PlantKernel(
-        tree=tree_of(plant.link_model),
-        flexible=flex is not None,
-        n_mech=plant.n_mech,
-        stiffness=zero if flex is None else _per_motor(flex.stiffness, n),
-        damping=zero if flex is None else _per_motor(flex.damping, n),
-        rotor_inertia=_per_motor(plant.rotor_inertia, n),
-        friction=fr is not None,
-        coulomb=zero if fr is None else _per_motor(fr.coulomb, n),
-        viscous=zero if fr is None else _per_motor(fr.viscous, n),
-        smoothing=1.0 if fr is None else float(fr.smoothing),
-        ripple=rp is not None,
-        ripple_amplitude=zero if rp is None else _per_motor(rp.amplitude, n),
-        ripple_cycles=0.0 if rp is None else float(rp.cycles_per_rev),
-        load=ld is not None,
-        load_step=zero if ld is None else _per_motor(ld.step, n),
-        load_start=0.0 if ld is None else float(ld.start_s),
-        load_sine=zero if sine is None else _per_motor(sine, n),
-        load_frequency=0.0 if ld is None else float(ld.sine_frequency),
-        lag=float(p.current_lag_s),
-        limit=np.full(n, np.inf) if p.torque_limit is None else _per_motor(p.torque_limit, n),
-    )
+    params = np.zeros(k.PLANT_MOTOR + k.PLANT_ROWS * n)
+    rows = params[k.PLANT_MOTOR :].reshape(k.PLANT_ROWS, n)
+    params[k.P_N_MECH], params[k.P_LAG], params[k.P_SMOOTHING] = plant.n_mech, p.current_lag_s, 1.0
+    rows[k.M_ROTOR] = _per_motor(plant.rotor_inertia, n)
+    rows[k.M_LIMIT] = np.inf if p.torque_limit is None else _per_motor(p.torque_limit, n)
+    if flex is not None:
+        params[k.P_FLEXIBLE] = 1.0
+        rows[k.M_STIFFNESS], rows[k.M_DAMPING] = _per_motor(flex.stiffness, n), _per_motor(flex.damping, n)
+    if fr is not None:
+        params[k.P_FRICTION], params[k.P_SMOOTHING] = 1.0, fr.smoothing
+        rows[k.M_COULOMB], rows[k.M_VISCOUS] = _per_motor(fr.coulomb, n), _per_motor(fr.viscous, n)
+    if rp is not None:
+        params[k.P_RIPPLE], params[k.P_CYCLES] = 1.0, rp.cycles_per_rev
+        rows[k.M_RIPPLE] = _per_motor(rp.amplitude, n)
+    if ld is not None:
+        params[k.P_LOAD], params[k.P_LOAD_START], params[k.P_LOAD_W] = 1.0, ld.start_s, ld.sine_frequency
+        rows[k.M_LOAD_STEP] = _per_motor(ld.step, n)
+        rows[k.M_LOAD_SINE] = 0.0 if ld.sine_amplitude is None else _per_motor(ld.sine_amplitude, n)
+    return PlantKernel(tree_of(plant.link_model), params)
 
 
 def servo_kernel(servo: ServoController, n: int) -> ServoKernel:
@@ -78,19 +74,19 @@ def servo_kernel(servo: ServoController, n: int) -> ServoKernel:
     est, motion = servo.estimator, servo.motion
     if not isinstance(motion.dynamics, RobotModel):
         raise TypeError("servo_kernel: the motion controller's dynamics must be a RobotModel")
-    dob = motion.dob
-    limit = motion.torque_limit
+    dob, limit = motion.dob, motion.torque_limit
+    gains = np.empty((3, n))
+    gains[k.S_KP], gains[k.S_KD] = _per_motor(motion.gains.kp, n), _per_motor(motion.gains.kd, n)
+    gains[k.S_LIMIT] = np.inf if limit is None else _per_motor(limit, n)
+    ints = np.zeros(4, dtype=np.int64)
+    ints[k.I_NX], ints[k.I_SELECT] = est.discrete.nx, est._select
+    ints[k.I_NOTCH], ints[k.I_DOB] = est.notch is not None, dob is not None
     return ServoKernel(
-        tree=tree_of(motion.dynamics),
-        estimator=np.ascontiguousarray(est.discrete._S),
-        nx=est.discrete.nx,
-        select=est._select,
-        notch=est.notch is not None,
-        dob=dob is not None,
-        dob_system=np.zeros((1, 2, 3)) if dob is None else np.ascontiguousarray(dob.discrete._S),
-        kp=_per_motor(motion.gains.kp, n),
-        kd=_per_motor(motion.gains.kd, n),
-        limit=np.full(n, np.inf) if limit is None else _per_motor(limit, n),
+        tree_of(motion.dynamics),
+        np.ascontiguousarray(est.discrete._S),
+        np.zeros((1, 2, 3)) if dob is None else np.ascontiguousarray(dob.discrete._S),
+        gains,
+        ints,
     )
 
 

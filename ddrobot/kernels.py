@@ -22,6 +22,12 @@ import numpy as np
 CONTINUE, FINISHED, SATURATED, DIVERGED = 0, 1, 2, 3
 """Status codes of :func:`run_ticks`."""
 
+# The per-stage kernels only index arrays that their callers own and never allocate, so they are
+# compiled without numba's reference counting (NRT): with it, every call increfs and decrefs each
+# array argument (two out-of-line atomic calls per array), which measured 40 % of a plant
+# right-hand side. ``run_ticks`` allocates the arrays and keeps NRT.
+HOT = {"cache": True, "_nrt": False}
+
 
 # columns of Tree.bodies
 _ROT, _POS, _AXIS, _SCALE, _OFFSET, _MASS, _COM, _INERTIA, _BODY_COLUMNS = 0, 9, 12, 15, 16, 17, 18, 21, 30
@@ -74,11 +80,12 @@ def _add(x: tuple[float, float, float], y0: float, y1: float, y2: float) -> tupl
 
 
 @nb.njit(cache=True, inline="always")
-def _kinematics(tree: Tree, q: np.ndarray, body: np.ndarray) -> None:
-    """body[i, 0:9] = placement rotation · exp(axis · q_i): body i's axes in its parent's frame."""
+def _kinematics(tree: Tree, vec: np.ndarray, body: np.ndarray) -> None:
+    """body[i, 0:9] = placement rotation · exp(axis · q_i) with q = vec[_Q]: body i's axes in its
+    parent's frame."""
     bodies, links = tree.bodies, tree.links
     for i in range(links.shape[0]):
-        angle = bodies[i, _SCALE] * q[links[i, 1]] + bodies[i, _OFFSET]
+        angle = bodies[i, _SCALE] * vec[_Q, links[i, 1]] + bodies[i, _OFFSET]
         c, s = np.cos(angle), np.sin(angle)
         ux, uy, uz = bodies[i, _AXIS], bodies[i, _AXIS + 1], bodies[i, _AXIS + 2]
         t = 1.0 - c
@@ -97,8 +104,8 @@ def _kinematics(tree: Tree, q: np.ndarray, body: np.ndarray) -> None:
 
 
 @nb.njit(cache=True, inline="always")
-def _rnea(tree: Tree, v: np.ndarray, gravity: bool, tau: np.ndarray, body: np.ndarray) -> None:
-    """tau = C(q, v) v (+ g(q)): RNEA at zero acceleration in Pinocchio's joint coordinates.
+def _rnea(tree: Tree, vec: np.ndarray, gravity: bool, body: np.ndarray) -> None:
+    """vec[_NLE] = C(q, v) v (+ g(q)), v = vec[_V]: RNEA at zero acceleration, joint coordinates.
 
     ``body[i]`` holds the rotation from :func:`_kinematics` (0:9), then angular velocity ω,
     linear velocity, angular and linear acceleration (9:21), reused as the body force (linear,
@@ -106,8 +113,8 @@ def _rnea(tree: Tree, v: np.ndarray, gravity: bool, tau: np.ndarray, body: np.nd
     """
     bodies, links = tree.bodies, tree.links
     nb_ = links.shape[0]
-    for k in range(len(tau)):
-        tau[k] = 0.0
+    for k in range(vec.shape[1]):
+        vec[_NLE, k] = 0.0
     for i in range(nb_):
         p = links[i, 0]
         t0, t1, t2 = bodies[i, _POS], bodies[i, _POS + 1], bodies[i, _POS + 2]
@@ -124,7 +131,7 @@ def _rnea(tree: Tree, v: np.ndarray, gravity: bool, tau: np.ndarray, body: np.nd
             al0, al1, al2 = body[p, 15], body[p, 16], body[p, 17]
             c0, c1, c2 = _cross(al0, al1, al2, t0, t1, t2)
             a0, a1, a2 = body[p, 18] + c0, body[p, 19] + c1, body[p, 20] + c2
-        qd = bodies[i, _SCALE] * v[links[i, 1]]
+        qd = bodies[i, _SCALE] * vec[_V, links[i, 1]]
         sx, sy, sz = (
             bodies[i, _AXIS] * qd,
             bodies[i, _AXIS + 1] * qd,
@@ -185,18 +192,18 @@ def _rnea(tree: Tree, v: np.ndarray, gravity: bool, tau: np.ndarray, body: np.nd
         e0, e1, e2 = _cross(vl0, vl1, vl2, h0, h1, h2)
         body[i, 9], body[i, 10], body[i, 11] = f0 + c0, f1 + c1, f2 + c2
         body[i, 12], body[i, 13], body[i, 14] = n0 + d0 + e0, n1 + d1 + e1, n2 + d2 + e2
-    _backward(tree, body, 9, tau)
+    _backward(tree, body, 9, vec, _NLE)
 
 
 @nb.njit(cache=True, inline="always")
-def _backward(tree: Tree, body: np.ndarray, col: int, tau: np.ndarray) -> None:
+def _backward(tree: Tree, body: np.ndarray, col: int, out: np.ndarray, row: int) -> None:
     """Backward pass of RNEA: project each body force (body[i, col:col+6], linear then angular)
-    on its joint axis into tau and add it, moved to the parent's frame, to the parent's force."""
+    on its joint axis into out[row] and add it, moved to the parent's frame, to the parent's force."""
     bodies, links = tree.bodies, tree.links
     for i in range(links.shape[0] - 1, -1, -1):
         f0, f1, f2 = body[i, col], body[i, col + 1], body[i, col + 2]
         n0, n1, n2 = body[i, col + 3], body[i, col + 4], body[i, col + 5]
-        tau[links[i, 1]] += bodies[i, _SCALE] * (
+        out[row, links[i, 1]] += bodies[i, _SCALE] * (
             bodies[i, _AXIS] * n0 + bodies[i, _AXIS + 1] * n1 + bodies[i, _AXIS + 2] * n2
         )
         p = links[i, 0]
@@ -216,14 +223,14 @@ def _backward(tree: Tree, body: np.ndarray, col: int, tau: np.ndarray) -> None:
 
 
 @nb.njit(cache=True, inline="always")
-def _mass_q(tree: Tree, m_q: np.ndarray, body: np.ndarray, column: np.ndarray, buffer: np.ndarray) -> None:
-    """Joint-space inertia M_q, column j = RNEA at v = 0, q̈ = e_j, no gravity.
+def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -> None:
+    """Joint-space inertia M_q in vec[_MQ:], column j = RNEA at v = 0, q̈ = e_j, no gravity.
 
     ``column[i]`` (21 wide, rotation copied from ``body``) holds body i's angular and linear
     acceleration (9:15) for the column being computed, then its force (15:21).
     """
     bodies, links = tree.bodies, tree.links
-    nb_, nv = links.shape[0], m_q.shape[0]
+    nb_, nv = links.shape[0], vec.shape[1]
     for i in range(nb_):
         for k in range(9):
             column[i, k] = body[i, k]
@@ -278,10 +285,10 @@ def _mass_q(tree: Tree, m_q: np.ndarray, body: np.ndarray, column: np.ndarray, b
                 + c2
             )
         for k in range(nv):
-            buffer[k] = 0.0
-        _backward(tree, column, 15, buffer)
+            vec[_COLUMN, k] = 0.0
+        _backward(tree, column, 15, vec, _COLUMN)
         for k in range(nv):
-            m_q[k, j] = buffer[k]
+            vec[_MQ + k, j] = vec[_COLUMN, k]
 
 
 class Work(NamedTuple):
@@ -289,7 +296,10 @@ class Work(NamedTuple):
 
     body: np.ndarray  # (nb, 21): rotation, velocities, accelerations / forces
     column: np.ndarray  # (nb, 21): the same for one column of M
-    vectors: np.ndarray  # (4 + nv, nv): q, v, nle, M_q column buffer, then M_q
+    vectors: np.ndarray  # (4 + nv, nv): rows _Q, _V, _NLE, _COLUMN, then M_q from _MQ
+
+
+_Q, _V, _NLE, _COLUMN, _MQ = 0, 1, 2, 3, 4  # rows of Work.vectors
 
 
 @nb.njit(cache=True)
@@ -315,77 +325,92 @@ def mass_and_bias(
     :meth:`RobotModel.mass_matrix` and :meth:`RobotModel.bias` (``gravity=False``):
     M = Tᵀ M_q(Tθ) T + diag(J_rotor), h = Tᵀ nle(Tθ, Tθ̇). ``work`` comes from :func:`workspace`.
     """
-    n = len(theta)
-    tmap, vec = tree.motor, work.vectors
-    q, v, nle, m_q = vec[0], vec[1], vec[2], vec[4:]
+    _mass_and_bias_at(tree, theta, 0, dtheta, 0, gravity, m_out, h_out, work.body, work.column, work.vectors)
+
+
+@nb.njit(**HOT)
+def _mass_and_bias_at(
+    tree: Tree, x: np.ndarray, i_theta: int, xd: np.ndarray, i_dtheta: int, gravity: bool,
+    m_out: np.ndarray, h_out: np.ndarray, body: np.ndarray, column: np.ndarray, vec: np.ndarray,
+) -> None:  # fmt: skip
+    """:func:`mass_and_bias` at θ = x[i_theta : i_theta + n], θ̇ = xd[i_dtheta : …] (no views:
+    array views cost reference counting in a hot kernel)."""
+    n = m_out.shape[0]
+    tmap = tree.motor
     for r in range(n):
         acc_q = 0.0
         acc_v = 0.0
         for c in range(n):
-            acc_q += tmap[r, c] * theta[c]
-            acc_v += tmap[r, c] * dtheta[c]
-        q[r] = acc_q
-        v[r] = acc_v
-    _kinematics(tree, q, work.body)
-    _rnea(tree, v, gravity, nle, work.body)
-    _mass_q(tree, m_q, work.body, work.column, vec[3])
+            acc_q += tmap[r, c] * x[i_theta + c]
+            acc_v += tmap[r, c] * xd[i_dtheta + c]
+        vec[_Q, r] = acc_q
+        vec[_V, r] = acc_v
+    _kinematics(tree, vec, body)
+    _rnea(tree, vec, gravity, body)
+    _mass_q(tree, vec, body, column)
     for r in range(n):
         acc = 0.0
         for c in range(n):
-            acc += tmap[c, r] * nle[c]
+            acc += tmap[c, r] * vec[_NLE, c]
         h_out[r] = acc
         for j in range(n):
             acc = 0.0
             for a in range(n):
                 for b in range(n):
-                    acc += tmap[a, r] * m_q[a, b] * tmap[b, j]
+                    acc += tmap[a, r] * vec[_MQ + a, b] * tmap[b, j]
             m_out[r, j] = acc + (tmap[r, n] if r == j else 0.0)
 
 
+# Plant parameters, one float array (few arrays per call: see the module docstring).
+# Scalars first, then rows of one value per motor starting at PLANT_MOTOR.
+P_FLEXIBLE, P_N_MECH, P_FRICTION, P_SMOOTHING, P_RIPPLE, P_CYCLES = range(6)
+P_LOAD, P_LOAD_START, P_LOAD_W, P_LAG = range(6, 10)
+PLANT_MOTOR = 10
+M_STIFFNESS, M_DAMPING, M_ROTOR, M_COULOMB, M_VISCOUS, M_RIPPLE, M_LOAD_STEP, M_LOAD_SINE, M_LIMIT = range(9)
+PLANT_ROWS = 9
+# Servo gains, one float array of rows per motor; servo integers.
+S_KP, S_KD, S_LIMIT = range(3)
+I_NX, I_SELECT, I_NOTCH, I_DOB = range(4)
+
+
 class PlantKernel(NamedTuple):
-    """A :class:`~ddrobot.plant.Plant` as kernel data (absent terms have zero coefficients)."""
+    """A :class:`~ddrobot.plant.Plant` as kernel data (absent terms have zero coefficients).
+
+    ``params`` holds, at the ``P_*`` indices, flexible (1/0), the number of mechanical states,
+    friction (1/0), the tanh smoothing (rad/s), ripple (1/0) and its cycles per rev, load (1/0),
+    its start (s) and sine frequency (rad/s), the current-loop lag (s, 0 = none); then from
+    ``PLANT_MOTOR`` one row of n values per ``M_*`` index: spring stiffness (N m/rad), damping
+    (N m s/rad), rotor inertia (kg m²), Coulomb (N m) and viscous (N m s/rad) friction, ripple
+    amplitude (N m), load step and sine amplitude (N m), torque limit (N m, inf = none).
+    """
 
     tree: Tree  # link side (flexible) or the whole arm with rotors (rigid)
-    flexible: bool
-    n_mech: int
-    stiffness: np.ndarray  # N m/rad
-    damping: np.ndarray  # N m s/rad
-    rotor_inertia: np.ndarray  # kg m² (flexible drive)
-    friction: bool
-    coulomb: np.ndarray  # N m
-    viscous: np.ndarray  # N m s/rad
-    smoothing: float  # rad/s
-    ripple: bool
-    ripple_amplitude: np.ndarray  # N m
-    ripple_cycles: float  # per rev
-    load: bool
-    load_step: np.ndarray  # N m
-    load_start: float  # s
-    load_sine: np.ndarray  # N m
-    load_frequency: float  # rad/s
-    lag: float  # current-loop time constant, s (0 = none)
-    limit: np.ndarray  # N m (inf = none)
+    params: np.ndarray
 
 
 class ServoKernel(NamedTuple):
-    """A :class:`~controllers.ServoController` as kernel data: its blocks' discrete coefficients."""
+    """A :class:`~controllers.ServoController` as kernel data: its blocks' discrete coefficients.
+
+    ``gains`` rows (``S_*``): kp (1/s²), kd (1/s), torque limit (N m, inf = none); ``ints``
+    (``I_*``): estimator states nx, fed-back output column, notch (1/0), DOB (1/0).
+    """
 
     tree: Tree  # the controller's model
     estimator: np.ndarray  # (m, nx + ny, nx + 2): [Ad Bd; Cd Dd] of the combined estimators
-    nx: int
-    select: int  # output column of the fed-back estimate
-    notch: bool
-    dob: bool
-    dob_system: np.ndarray  # (m, 2, 3), or (1, 2, 3) zeros without DOB
-    kp: np.ndarray  # 1/s²
-    kd: np.ndarray  # 1/s
-    limit: np.ndarray  # N m (inf = none)
+    dob: np.ndarray  # (m, 2, 3): [Ad Bd; Cd Dd] of the disturbance observer (zeros without)
+    gains: np.ndarray  # (3, n)
+    ints: np.ndarray  # int64 (4,)
 
 
-# ------------------------------------------------------------------------------------------ kernels
-@nb.njit(cache=True)
-def _solve(m: np.ndarray, b: np.ndarray, out: np.ndarray, work: np.ndarray) -> None:
-    """out = M⁻¹ b for a symmetric positive-definite M (closed form for 2×2, as Plant.rhs)."""
+@nb.njit(cache=True, inline="always")
+def _motor(params: np.ndarray, row: int, n: int, i: int) -> float:
+    return params[PLANT_MOTOR + row * n + i]
+
+
+@nb.njit(**HOT)
+def _solve(m: np.ndarray, b: np.ndarray, out: np.ndarray, lu: np.ndarray) -> None:
+    """out = M⁻¹ b for a symmetric positive-definite M (closed form for 2×2, as Plant.rhs);
+    ``lu`` (n, n) is scratch for the Cholesky factor."""
     n = len(b)
     if n == 2:
         a, bb, c, d = m[0, 0], m[0, 1], m[1, 0], m[1, 1]
@@ -394,7 +419,6 @@ def _solve(m: np.ndarray, b: np.ndarray, out: np.ndarray, work: np.ndarray) -> N
         out[0] = (d * b0 - bb * b1) / det
         out[1] = (a * b1 - c * b0) / det
         return
-    lu = work[: n * n].reshape((n, n))  # Cholesky factor, lower
     for i in range(n):
         for j in range(i + 1):
             acc = m[i, j]
@@ -413,67 +437,86 @@ def _solve(m: np.ndarray, b: np.ndarray, out: np.ndarray, work: np.ndarray) -> N
         out[i] = acc / lu[i, i]
 
 
+class Scratch(NamedTuple):
+    """Scratch arrays of the loop's kernels (allocated once per :func:`run_ticks` call)."""
+
+    mass: np.ndarray  # (n, n)
+    lu: np.ndarray  # (n, n)
+    force: np.ndarray  # (n,)
+    acc: np.ndarray  # (n,)
+    nle: np.ndarray  # (n,)
+    dob_out: np.ndarray  # (n, 2)
+    body: np.ndarray  # Work.body
+    column: np.ndarray  # Work.column
+    vectors: np.ndarray  # Work.vectors
+
+
 @nb.njit(cache=True)
+def _scratch(tree: Tree) -> Scratch:
+    n = tree.motor.shape[0]
+    w = workspace(tree)
+    return Scratch(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
+                   np.zeros((n, 2)), w.body, w.column, w.vectors)  # fmt: skip
+
+
+@nb.njit(**HOT)
 def plant_rhs(
-    pk: PlantKernel,
-    t: float,
-    y: np.ndarray,
-    command: np.ndarray,
-    dy: np.ndarray,
-    w: np.ndarray,
-    dw: np.ndarray,
-) -> None:
-    """dy/dt of the plant (Plant.rhs) with the clipped torque command held; ``w`` from workspace."""
+    tree: Tree, params: np.ndarray, t: float, y: np.ndarray, command: np.ndarray, dy: np.ndarray,
+    sc: Scratch,
+) -> None:  # fmt: skip
+    """dy/dt of the plant (as Plant.rhs) with the clipped torque command (N m) held."""
     n = len(command)
-    mass = w[: n * n].reshape((n, n))
-    nle = w[n * n : n * n + n]
-    force = w[n * n + n : n * n + 2 * n]
-    acc = w[n * n + 2 * n : n * n + 3 * n]
-    solve_work = w[n * n + 3 * n : 2 * n * n + 3 * n]
-    fl = pk.flexible
-    vel0 = 2 * n if fl else n  # rotor velocity
+    flexible = params[P_FLEXIBLE] > 0
+    n_mech = int(params[P_N_MECH])
+    lag = params[P_LAG]
+    vel0 = 2 * n if flexible else n  # rotor velocity
+    force = sc.force
     for i in range(n):
-        tau = y[pk.n_mech + i] if pk.lag > 0 else command[i]
-        if pk.ripple:
-            tau = tau + pk.ripple_amplitude[i] * math.sin(pk.ripple_cycles * y[i])
-        if pk.friction:
+        tau = y[n_mech + i] if lag > 0 else command[i]
+        if params[P_RIPPLE] > 0:
+            tau = tau + _motor(params, M_RIPPLE, n, i) * math.sin(params[P_CYCLES] * y[i])
+        if params[P_FRICTION] > 0:
             wr = y[vel0 + i]
-            tau = tau - (pk.coulomb[i] * math.tanh(wr / pk.smoothing) + pk.viscous[i] * wr)
+            tau = tau - (
+                _motor(params, M_COULOMB, n, i) * math.tanh(wr / params[P_SMOOTHING])
+                + _motor(params, M_VISCOUS, n, i) * wr
+            )
         load = 0.0
-        if pk.load and t >= pk.load_start:
-            load = pk.load_step[i] + pk.load_sine[i] * math.sin(pk.load_frequency * (t - pk.load_start))
-        if fl:
-            spring = (
-                pk.stiffness[i] * y[i] - pk.stiffness[i] * y[n + i]
-                + pk.damping[i] * y[2 * n + i] - pk.damping[i] * y[3 * n + i]
-            )  # fmt: skip
-            dy[2 * n + i] = (tau - spring) / pk.rotor_inertia[i]
+        start = params[P_LOAD_START]
+        if params[P_LOAD] > 0 and t >= start:
+            load = _motor(params, M_LOAD_STEP, n, i) + _motor(params, M_LOAD_SINE, n, i) * math.sin(
+                params[P_LOAD_W] * (t - start)
+            )
+        if flexible:
+            k, c = _motor(params, M_STIFFNESS, n, i), _motor(params, M_DAMPING, n, i)
+            spring = k * y[i] - k * y[n + i] + c * y[2 * n + i] - c * y[3 * n + i]
+            dy[2 * n + i] = (tau - spring) / _motor(params, M_ROTOR, n, i)
             force[i] = spring + load
         else:
             force[i] = tau + load
-    if fl:
-        mass_and_bias(pk.tree, y[n : 2 * n], y[3 * n : 4 * n], True, mass, nle, dw)
+    if flexible:
+        _mass_and_bias_at(tree, y, n, y, 3 * n, True, sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
     else:
-        mass_and_bias(pk.tree, y[:n], y[n : 2 * n], True, mass, nle, dw)
+        _mass_and_bias_at(tree, y, 0, y, n, True, sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
     for i in range(n):
-        force[i] -= nle[i]
-    _solve(mass, force, acc, solve_work)
+        force[i] -= sc.nle[i]
+    _solve(sc.mass, force, sc.acc, sc.lu)
     for i in range(n):
-        if fl:
+        if flexible:
             dy[i] = y[2 * n + i]
             dy[n + i] = y[3 * n + i]
-            dy[3 * n + i] = acc[i]
+            dy[3 * n + i] = sc.acc[i]
         else:
             dy[i] = y[n + i]
-            dy[n + i] = acc[i]
-        if pk.lag > 0:
-            dy[pk.n_mech + i] = (command[i] - y[pk.n_mech + i]) / pk.lag
+            dy[n + i] = sc.acc[i]
+        if lag > 0:
+            dy[n_mech + i] = (command[i] - y[n_mech + i]) / lag
 
 
-@nb.njit(cache=True)
+@nb.njit(**HOT)
 def rk4_step(
-    pk: PlantKernel, t: float, y: np.ndarray, command: np.ndarray, dt: float, substeps: int,
-    stages: np.ndarray, w: np.ndarray, dw: np.ndarray,
+    tree: Tree, params: np.ndarray, t: float, y: np.ndarray, command: np.ndarray, dt: float,
+    substeps: int, stages: np.ndarray, sc: Scratch,
 ) -> None:  # fmt: skip
     """Advance y in place over [t, t + dt] by ``substeps`` classical RK4 steps (Stepper "rk4").
 
@@ -485,129 +528,129 @@ def rk4_step(
     for s in range(substeps):
         ts = t + s * h
         if s > 0:
-            plant_rhs(pk, ts, y, command, k1, w, dw)
+            plant_rhs(tree, params, ts, y, command, k1, sc)
         for j in range(ns):
             tmp[j] = y[j] + 0.5 * h * k1[j]
-        plant_rhs(pk, ts + 0.5 * h, tmp, command, k2, w, dw)
+        plant_rhs(tree, params, ts + 0.5 * h, tmp, command, k2, sc)
         for j in range(ns):
             tmp[j] = y[j] + 0.5 * h * k2[j]
-        plant_rhs(pk, ts + 0.5 * h, tmp, command, k3, w, dw)
+        plant_rhs(tree, params, ts + 0.5 * h, tmp, command, k3, sc)
         for j in range(ns):
             tmp[j] = y[j] + h * k3[j]
-        plant_rhs(pk, ts + h, tmp, command, k4, w, dw)
+        plant_rhs(tree, params, ts + h, tmp, command, k4, sc)
         for j in range(ns):
             y[j] = y[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-@nb.njit(cache=True)
+@nb.njit(**HOT)
 def _lti_step(system: np.ndarray, buf: np.ndarray, nx: int, out: np.ndarray) -> None:
     """One step of per-channel [Ad Bd; Cd Dd] on buf = [x, u] (x updated; outputs in out)."""
     rows, cols = system.shape[1], system.shape[2]
+    shared = system.shape[0] == 1
     for c in range(buf.shape[0]):
-        s = system[c if system.shape[0] > 1 else 0]
+        ch = 0 if shared else c
         for r in range(rows):
             acc = 0.0
             for k in range(cols):
-                acc += s[r, k] * buf[c, k]
+                acc += system[ch, r, k] * buf[c, k]
             out[c, r] = acc
         for r in range(nx):
             buf[c, r] = out[c, r]
 
 
-@nb.njit(cache=True)
+@nb.njit(**HOT)
 def servo_step(
-    sk: ServoKernel, est: np.ndarray, dob: np.ndarray, v_prev: np.ndarray, theta: np.ndarray,
-    theta_r: np.ndarray, dtheta_r: np.ndarray, ddtheta_r: np.ndarray,
-    estimates: np.ndarray, tau: np.ndarray, d_hat: np.ndarray, saturated: np.ndarray,
-    w: np.ndarray, dw: np.ndarray,
+    sk: ServoKernel, est: np.ndarray, dob: np.ndarray, theta: np.ndarray, ref: np.ndarray, k: int,
+    out: np.ndarray, signals: np.ndarray, saturated: np.ndarray, sc: Scratch,
 ) -> None:  # fmt: skip
-    """One ServoController.step: estimators, disturbance observer, computed torque, saturation.
+    """One ServoController.step at tick k.
 
-    ``est``/``dob`` are the [x, u] buffers of the combined estimator and the DOB; ``v_prev`` (in:
-    previous v, out: this tick's v); ``estimates`` (n, ny) the estimator outputs.
+    ``est``/``dob``: the [x, u] buffers of the combined estimator and the DOB; ``ref`` (3, N, n):
+    reference angle, velocity, acceleration; ``out`` (n, nx + ny): the estimator's step;
+    ``signals`` rows: 0 v (in: previous tick's, out: this tick's), 1 τ, 2 d̂, 3 feedback
+    velocity, 4 scratch.
     """
     n = len(theta)
-    nx = sk.nx
-    out = w[: n * sk.estimator.shape[1]].reshape((n, sk.estimator.shape[1]))
-    base = n * sk.estimator.shape[1]
-    mass = w[base : base + n * n].reshape((n, n))
-    bias = w[base + n * n : base + n * n + n]
-    v = w[base + n * n + n : base + n * n + 2 * n]
-    vel = w[base + n * n + 2 * n : base + n * n + 3 * n]
-    dob_out = w[base + n * n + 3 * n : base + n * n + 5 * n].reshape((n, 2))
-    rhs = w[base + n * n + 5 * n : base + n * n + 6 * n]
-    solve_work = w[base + n * n + 6 * n : base + 2 * n * n + 6 * n]
+    nx = sk.ints[I_NX]
+    gains = sk.gains
     for i in range(n):
         est[i, nx] = theta[i]
-        est[i, nx + 1] = v_prev[i]
+        est[i, nx + 1] = signals[0, i]
     _lti_step(sk.estimator, est, nx, out)
+    v = sc.acc
     for i in range(n):
-        for j in range(out.shape[1] - nx):
-            estimates[i, j] = out[i, nx + j]
-        vel[i] = out[i, nx + sk.select]
-        v[i] = ddtheta_r[i] + sk.kp[i] * (theta_r[i] - theta[i]) + sk.kd[i] * (dtheta_r[i] - vel[i])
-    if sk.dob:
+        vel = out[i, nx + sk.ints[I_SELECT]]
+        signals[3, i] = vel
+        error, rate_error = ref[0, k, i] - theta[i], ref[1, k, i] - vel
+        v[i] = ref[2, k, i] + gains[S_KP, i] * error + gains[S_KD, i] * rate_error
+    if sk.ints[I_DOB] > 0:
         for i in range(n):
-            dob[i, 1] = vel[i]
-            dob[i, 2] = v_prev[i]
-        _lti_step(sk.dob_system, dob, 1, dob_out)
+            dob[i, 1] = signals[3, i]
+            dob[i, 2] = signals[0, i]
+        _lti_step(sk.dob, dob, 1, sc.dob_out)
         for i in range(n):
-            d_hat[i] = dob_out[i, 1]
-            v[i] = v[i] - d_hat[i]
+            signals[2, i] = sc.dob_out[i, 1]
+            v[i] = v[i] - signals[2, i]
     else:
         for i in range(n):
-            d_hat[i] = 0.0
-    mass_and_bias(sk.tree, theta, vel, False, mass, bias, dw)
+            signals[2, i] = 0.0
+    _mass_and_bias_at(sk.tree, theta, 0, signals[3], 0, False, sc.mass, sc.nle, sc.body, sc.column,
+                      sc.vectors)  # fmt: skip
     any_saturated = False
     for i in range(n):
         acc = 0.0
-        for k in range(n):
-            acc += mass[i, k] * v[k]
-        tau[i] = acc + bias[i]
-        saturated[i] = abs(tau[i]) > sk.limit[i]
+        for j in range(n):
+            acc += sc.mass[i, j] * v[j]
+        tau = acc + sc.nle[i]
+        saturated[i] = abs(tau) > gains[S_LIMIT, i]
         any_saturated = any_saturated or saturated[i]
+        signals[1, i] = tau
     if any_saturated:
         for i in range(n):
-            tau[i] = min(max(tau[i], -sk.limit[i]), sk.limit[i])
-            rhs[i] = tau[i] - bias[i]
-        _solve(mass, rhs, v, solve_work)
+            limit = gains[S_LIMIT, i]
+            signals[1, i] = min(max(signals[1, i], -limit), limit)
+            sc.force[i] = signals[1, i] - sc.nle[i]
+        _solve(sc.mass, sc.force, v, sc.lu)
     for i in range(n):
-        v_prev[i] = v[i]
+        signals[0, i] = v[i]
 
 
 @nb.njit(cache=True)
 def run_ticks(
     k0: int, k1: int, dt: float, substeps: int, delay: int, pk: PlantKernel, sk: ServoKernel,
-    resolution: float, noise_counts: float, noise: np.ndarray,
-    ref_theta: np.ndarray, ref_dtheta: np.ndarray, ref_ddtheta: np.ndarray,
-    y: np.ndarray, est: np.ndarray, dob: np.ndarray, v_prev: np.ndarray, pending: np.ndarray,
-    max_velocity: float, max_twist: float, stop_on_saturation: bool,
-    log: np.ndarray, saturated_log: np.ndarray,
+    encoder: np.ndarray, noise: np.ndarray, ref: np.ndarray, y: np.ndarray, est: np.ndarray,
+    dob: np.ndarray, signals: np.ndarray, pending: np.ndarray, rules: np.ndarray, log: np.ndarray,
+    saturated_log: np.ndarray,
 ) -> tuple[int, int, float]:  # fmt: skip
     """Run ticks k0 … k1 − 1 (or until a stop rule); returns (ticks done, status, event time s).
 
-    Status: CONTINUE, FINISHED (the last tick of ``ref_theta`` logged), SATURATED (stopped at the
-    first clipped torque), DIVERGED (non-finite state, rotor too fast or twist too large).
+    ``encoder``: resolution (rad, 0 = ideal), noise (counts); ``noise`` (N, n) standard-normal
+    draws; ``ref`` (3, N, n) reference angle, velocity, acceleration; ``signals`` (5, n) the servo
+    signals (row 0 carries v from tick to tick); ``pending`` (delay + 1, n) the computation delay
+    ring; ``rules``: max rotor velocity (rad/s), max twist (rad), stop on saturation (1/0).
+    Status: CONTINUE, FINISHED (the last tick of ``ref`` logged), SATURATED (stopped at the first
+    clipped torque), DIVERGED (non-finite state, rotor too fast or twist too large).
     """
-    n = len(v_prev)
-    n_ticks = ref_theta.shape[0]
+    n = signals.shape[1]
+    n_ticks = ref.shape[1]
     ns = len(y)
-    ny = sk.estimator.shape[1] - sk.nx
-    w = np.zeros(8 * n * n + 16 * n + sk.estimator.shape[1] * n)
-    dw = workspace(pk.tree) if pk.tree.links.shape[0] >= sk.tree.links.shape[0] else workspace(sk.tree)
+    tree, params = pk.tree, pk.params
+    nx, select, notch = sk.ints[I_NX], sk.ints[I_SELECT], sk.ints[I_NOTCH] > 0
+    sc = _scratch(tree if tree.links.shape[0] >= sk.tree.links.shape[0] else sk.tree)
     stages = np.zeros((5, ns))
     dy = stages[0]
     theta = np.zeros(n)
-    tau_cmd = np.zeros(n)
     tau = np.zeros(n)
-    d_hat = np.zeros(n)
     sat = np.zeros(n, dtype=np.bool_)
-    estimates = np.zeros((n, ny))
-    vel0 = 2 * n if pk.flexible else n
-    link0 = n if pk.flexible else 0
+    out = np.zeros((n, sk.estimator.shape[1]))
+    flexible = params[P_FLEXIBLE] > 0
+    n_mech, lag = int(params[P_N_MECH]), params[P_LAG]
+    vel0 = 2 * n if flexible else n
+    link0 = n if flexible else 0
+    resolution, noise_counts = encoder[0], encoder[1]
     for k in range(k0, k1):
         t = k * dt
-        for i in range(n):  # the encoder (Encoder.read)
+        for i in range(n):  # the encoder (Encoder.quantize)
             if resolution > 0:
                 counts = y[i] / resolution
                 if noise_counts > 0:
@@ -615,45 +658,43 @@ def run_ticks(
                 theta[i] = np.rint(counts) * resolution
             else:
                 theta[i] = y[i]
-        servo_step(
-            sk, est, dob, v_prev, theta, ref_theta[k], ref_dtheta[k], ref_ddtheta[k],
-            estimates, tau_cmd, d_hat, sat, w, dw,
-        )  # fmt: skip
+        servo_step(sk, est, dob, theta, ref, k, out, signals, sat, sc)
         slot = k % (delay + 1)  # the computation delay: a ring of delay + 1 commands
         for i in range(n):
-            pending[slot, i] = tau_cmd[i]
-        out_slot = (k + 1) % (delay + 1) if delay > 0 else slot
+            pending[slot, i] = signals[1, i]
+        out_slot = (k + 1) % (delay + 1)
         for i in range(n):
-            tau[i] = min(max(pending[out_slot, i], -pk.limit[i]), pk.limit[i]) if k >= delay else 0.0
-        plant_rhs(pk, t, y, tau, dy, w, dw)
+            limit = _motor(params, M_LIMIT, n, i)
+            tau[i] = min(max(pending[out_slot, i], -limit), limit) if k >= delay else 0.0
+        plant_rhs(tree, params, t, y, tau, dy, sc)
         for i in range(n):
             log[0, k, i] = y[i]
             log[1, k, i] = y[vel0 + i]
             log[2, k, i] = y[link0 + i]
-            log[3, k, i] = y[vel0 + n + i] if pk.flexible else y[n + i]
+            log[3, k, i] = y[vel0 + n + i] if flexible else y[n + i]
             log[4, k, i] = theta[i]
             for j in range(4):
-                log[5 + j, k, i] = estimates[i, j]
-            log[9, k, i] = estimates[i, 4] if sk.notch else np.nan
-            log[10, k, i] = estimates[i, sk.select]
-            log[11, k, i] = v_prev[i]
-            log[12, k, i] = d_hat[i]
-            log[13, k, i] = tau_cmd[i]
-            log[14, k, i] = y[pk.n_mech + i] if pk.lag > 0 else tau[i]
-            log[15, k, i] = dy[3 * n + i] if pk.flexible else dy[n + i]
+                log[5 + j, k, i] = out[i, nx + j]
+            log[9, k, i] = out[i, nx + 4] if notch else np.nan
+            log[10, k, i] = out[i, nx + select]
+            log[11, k, i] = signals[0, i]
+            log[12, k, i] = signals[2, i]
+            log[13, k, i] = signals[1, i]
+            log[14, k, i] = y[n_mech + i] if lag > 0 else tau[i]
+            log[15, k, i] = dy[3 * n + i] if flexible else dy[n + i]
             saturated_log[k, i] = sat[i]
         if k == n_ticks - 1:
             return k + 1 - k0, FINISHED, t
-        if stop_on_saturation:
+        if rules[2] > 0:
             for i in range(n):
                 if sat[i]:
                     return k + 1 - k0, SATURATED, t
-        rk4_step(pk, t, y, tau, dt, substeps, stages, w, dw)
+        rk4_step(tree, params, t, y, tau, dt, substeps, stages, sc)
         bad = False
         for j in range(ns):
             bad = bad or not np.isfinite(y[j])
         for i in range(n):
-            bad = bad or abs(y[vel0 + i]) > max_velocity or abs(y[i] - y[link0 + i]) > max_twist
+            bad = bad or abs(y[vel0 + i]) > rules[0] or abs(y[i] - y[link0 + i]) > rules[1]
         if bad:
             return k + 1 - k0, DIVERGED, t + dt
     return k1 - k0, CONTINUE, (k1 - 1) * dt

@@ -269,19 +269,20 @@ def run_compiled_loop(
     state = servo.reset(encoder.quantize(plant.rotor_angle(y), noise[0]))
     est = np.array(state.estimator.buffer, dtype=float, order="C")
     dob = np.zeros((n, 3)) if state.motion.dob is None else np.array(state.motion.dob.buffer, order="C")
-    v_prev = np.array(state.motion.v_prev, dtype=float)
+    signals = np.zeros((5, n))
+    signals[0] = state.motion.v_prev
     pending = np.zeros((delay + 1, n))
     log = np.full((len(fl.LOGGED), n_ticks, n), np.nan)
     saturated = np.zeros((n_ticks, n), dtype=bool)
-    refs = [np.ascontiguousarray(a, dtype=float) for a in (ref.theta, ref.dtheta, ref.ddtheta)]
+    refs = np.ascontiguousarray(np.stack([ref.theta, ref.dtheta, ref.ddtheta]), dtype=float)
+    sensor = np.array([encoder.resolution, float(encoder.noise_counts)])
+    stops = np.array([rules.max_velocity, rules.max_twist, float(rules.stop_on_saturation)])
     bar = _progress(n_ticks, progress)
     k, status, event = 0, kernels.CONTINUE, 0.0
     while status == kernels.CONTINUE:
         done, status, event = kernels.run_ticks(
-            k, min(k + fl.CHUNK, n_ticks), dt, substeps, delay, pk, sk, encoder.resolution,
-            float(encoder.noise_counts), noise, *refs, y, est, dob, v_prev, pending,
-            float(rules.max_velocity), float(rules.max_twist), bool(rules.stop_on_saturation),
-            log, saturated,
+            k, min(k + fl.CHUNK, n_ticks), dt, substeps, delay, pk, sk, sensor, noise, refs, y, est, dob,
+            signals, pending, stops, log, saturated,
         )  # fmt: skip
         k += done
         if bar is not None:

@@ -172,10 +172,14 @@ class DiscreteSystem:
         """
         if len(inputs) != self.nu:
             raise ValueError(f"step: expected {self.nu} inputs, got {len(inputs)}")
-        buffer, nx = state.buffer, self.nx
+        buffer, nx, stacked = state.buffer, self.nx, self._S
         for j, u in enumerate(inputs):
             buffer[:, nx + j] = u
-        out = (self._S @ buffer[:, :, None])[:, :, 0]
+        # [x; y] = [Ad Bd; Cd Dd] [x; u], summed column by column in a fixed order (no BLAS):
+        # compiled kernels that step these coefficients reproduce it bit for bit
+        out = stacked[:, :, 0] * buffer[:, None, 0]
+        for k in range(1, stacked.shape[2]):
+            out = out + stacked[:, :, k] * buffer[:, None, k]
         buffer[:, :nx] = out[:, :nx]
         return out[:, nx:]
 

@@ -544,7 +544,8 @@ def rk4_step(
 
 @nb.njit(**HOT)
 def _lti_step(system: np.ndarray, buf: np.ndarray, nx: int, out: np.ndarray) -> None:
-    """One step of per-channel [Ad Bd; Cd Dd] on buf = [x, u] (x updated; outputs in out)."""
+    """One step of per-channel [Ad Bd; Cd Dd] on buf = [x, u] (x updated; outputs in out), summed
+    in the order of :meth:`controllers.DiscreteSystem.step`, so both give the same bits."""
     rows, cols = system.shape[1], system.shape[2]
     shared = system.shape[0] == 1
     for c in range(buf.shape[0]):
@@ -698,3 +699,30 @@ def run_ticks(
         if bad:
             return k + 1 - k0, DIVERGED, t + dt
     return k1 - k0, CONTINUE, (k1 - 1) * dt
+
+
+@nb.njit(cache=True)
+def servo_replay(
+    sk: ServoKernel, est: np.ndarray, dob: np.ndarray, v0: np.ndarray, theta: np.ndarray, ref: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`servo_step` over a logged encoder signal theta (N, n) and references (3, N, n).
+
+    Returns the estimator outputs (N, n, ny), the signals (N, 4, n: v, τ, d̂, feedback velocity)
+    and the saturation flags (N, n). ``est``/``dob`` are advanced in place.
+    """
+    n_ticks, n = theta.shape
+    nx = sk.ints[I_NX]
+    sc = _scratch(sk.tree)
+    out = np.zeros((n, sk.estimator.shape[1]))
+    signals = np.zeros((5, n))
+    signals[0] = v0
+    estimates = np.zeros((n_ticks, n, sk.estimator.shape[1] - nx))
+    logged = np.zeros((n_ticks, 4, n))
+    saturated = np.zeros((n_ticks, n), dtype=np.bool_)
+    sat = np.zeros(n, dtype=np.bool_)
+    for k in range(n_ticks):
+        servo_step(sk, est, dob, theta[k], ref, k, out, signals, sat, sc)
+        estimates[k] = out[:, nx:]
+        logged[k] = signals[:4]
+        saturated[k] = sat
+    return estimates, logged, saturated

@@ -1,0 +1,193 @@
+"""The compiled loop against its references: Pinocchio for the dynamics, ServoController.step for
+the controller, Plant.rhs + ServoController.step under the same RK4 for the whole loop, and
+scipy's DOP853 at tight tolerance for the integration error (ideal encoder: with quantization a
+1e-10 rad difference flips a count)."""
+
+from __future__ import annotations
+
+import importlib.metadata
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ddrobot import fast_loop as fl
+from ddrobot import kernels
+from ddrobot import scenario as sc
+from ddrobot.fast_dynamics import UnsupportedModel, tree_of
+from ddrobot.model import RobotModel
+from ddrobot.payload import Payload
+from ddrobot.simulation import build_robot, build_servo, simulate
+
+SHORT = {"trajectory.duration_s": 0.3, "trajectory.settle_s": 0.1}
+IDEAL = {"sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0}
+STATES = ("theta_rotor", "dtheta_rotor", "theta_link", "dtheta_link")
+# The servo amplifies a rounding-level state difference δθ ≈ 1e-16 rad: the raw derivative turns
+# it into δθ/dt and the D gain into kd·M·δθ/dt ≈ 1e-11 N m. Closed-loop torques agree to that.
+SIGNALS = {"tau": 1e-9, "tau_applied": 1e-9, "v": 1e-8, "d_hat": 1e-8}
+
+
+def _robots() -> Path:
+    dist = importlib.metadata.distribution("example-robot-data")
+    return Path(str(dist.locate_file("cmeel.prefix/share/example-robot-data/robots")))
+
+
+def _models() -> list[tuple[str, RobotModel]]:
+    arm = RobotModel.from_urdf()
+    models = [
+        ("arm", arm),
+        ("link side", arm.without_rotors()),
+        ("payload, scaled", RobotModel.from_urdf(payload=Payload(0.7, 3e-3, 0.03), mass_scale=0.85)),
+    ]
+    for name in ("double_pendulum_description/urdf/double_pendulum.urdf", "ur_description/urdf/ur5_robot.urdf"):
+        path = _robots() / name
+        if path.exists():
+            models.append((path.stem, RobotModel.from_urdf(path)))
+    return models
+
+
+@pytest.mark.parametrize("name,model", _models(), ids=[m[0] for m in _models()])
+def test_compiled_dynamics_equal_pinocchio(name: str, model: RobotModel) -> None:
+    tree = tree_of(model)
+    rng = np.random.default_rng(7)
+    n = model.nq
+    m, h, work = np.empty((n, n)), np.empty(n), kernels.workspace(tree)
+    for _ in range(20):
+        theta, dtheta = rng.uniform(-np.pi, np.pi, n), rng.uniform(-4, 4, n)
+        kernels.mass_and_bias(tree, theta, dtheta, False, m, h, work)
+        np.testing.assert_allclose(m, model.mass_matrix(theta), rtol=0, atol=1e-13 * np.abs(m).max())
+        np.testing.assert_allclose(h, model.bias(theta, dtheta), rtol=0, atol=1e-12 * (1 + np.abs(h).max()))
+        kernels.mass_and_bias(tree, theta, dtheta, True, m, h, work)
+        with_gravity = model.bias(theta, dtheta) + model.gravity(theta)
+        np.testing.assert_allclose(h, with_gravity, rtol=0, atol=1e-12 * (1 + np.abs(with_gravity).max()))
+
+
+def test_double_pendulum_feels_gravity_in_the_kernel() -> None:
+    path = _robots() / "double_pendulum_description/urdf/double_pendulum.urdf"
+    if not path.exists():
+        pytest.skip("example-robot-data ships no double pendulum")
+    model = RobotModel.from_urdf(path)
+    tree, work = tree_of(model), kernels.workspace(tree_of(model))
+    m, h = np.empty((2, 2)), np.empty(2)
+    theta, zero = np.array([0.4, -0.3]), np.zeros(2)
+    kernels.mass_and_bias(tree, theta, zero, True, m, h, work)
+    assert np.abs(model.gravity(theta)).max() > 0.1
+    np.testing.assert_allclose(h, model.gravity(theta), atol=1e-12)
+
+
+def test_a_wrong_tree_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    model = RobotModel.from_urdf(mass_scale=0.9)
+    original = kernels.mass_and_bias
+
+    def off_by_a_little(tree, theta, dtheta, gravity, m, h, work):  # noqa: ANN001
+        original(tree, theta, dtheta, gravity, m, h, work)
+        m[0, 0] *= 1 + 1e-6
+
+    monkeypatch.setattr("ddrobot.fast_dynamics.mass_and_bias", off_by_a_little)
+    with pytest.raises(UnsupportedModel, match="differ from Pinocchio"):
+        tree_of(model)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"controller.feedback": "conventional", "controller.dob.bandwidth_hz": 0.0},
+        {"controller.feedback": "notch"},
+        {"controller.feedback": "raw", "plant.torque_limit": [2.0, 1.5]},
+    ],
+    ids=["model-correction", "conventional-no-dob", "notch", "raw-saturating"],
+)
+def test_servo_kernel_equals_servo_controller_step(overrides: dict) -> None:
+    """Both on the same encoder log (a quantized, noisy angle around a move): torques to 1e-12 N m."""
+    scenario = sc.resolve(sc.load(), overrides)
+    servo = build_servo(scenario, build_robot(scenario, controller=True))
+    rng = np.random.default_rng(3)
+    n_ticks, dt = 600, 1.0 / scenario["controller"]["rate_hz"]
+    t = np.arange(n_ticks) * dt
+    theta_r = np.stack([1.39 - 0.4 * np.sin(3 * t), -1.39 + 0.5 * np.sin(2 * t)], axis=1)
+    dtheta_r = np.stack([-1.2 * np.cos(3 * t), 1.0 * np.cos(2 * t)], axis=1)
+    ddtheta_r = np.stack([3.6 * np.sin(3 * t), -2.0 * np.sin(2 * t)], axis=1)
+    q = 2 * np.pi / 2**18
+    theta = np.round((theta_r + 1e-3 * np.sin(40 * t)[:, None]) / q + 0.5 * rng.standard_normal((n_ticks, 2))) * q
+    state = servo.reset(theta[0])
+    readable = [servo.step(state, theta[k], theta_r[k], dtheta_r[k], ddtheta_r[k]) for k in range(n_ticks)]
+    sk = fl.servo_kernel(servo, 2)
+    state = servo.reset(theta[0])
+    dob = np.zeros((2, 3)) if state.motion.dob is None else np.array(state.motion.dob.buffer)
+    ref = np.ascontiguousarray(np.stack([theta_r, dtheta_r, ddtheta_r]))
+    estimates, signals, saturated = kernels.servo_replay(
+        sk, np.array(state.estimator.buffer), dob, np.array(state.motion.v_prev), theta, ref
+    )
+    tau = np.array([r.tau for r in readable])
+    np.testing.assert_allclose(signals[:, 1], tau, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(signals[:, 0], [r.v for r in readable], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(signals[:, 2], [r.d_hat for r in readable], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(saturated, [r.saturated for r in readable])
+    for j, name in enumerate(("raw", "filtered", "observed", "synthetic")):
+        logged = np.array([getattr(r.velocity, name) for r in readable])
+        # the same arithmetic; bits differ only through M(θ) (RNEA here, CRBA in Pinocchio) in
+        # the saturated ticks, where v = M⁻¹ (τ − h) feeds the observer
+        np.testing.assert_allclose(estimates[:, :, j], logged, rtol=0, atol=1e-12, err_msg=name)
+    if "raw-saturating" in str(overrides) or overrides.get("controller.feedback") == "raw":
+        assert saturated.any()
+
+
+EQUIVALENCE_CASES = {
+    "paper, ideal encoder": {**IDEAL},
+    "paper, noisy encoder": {},
+    "rigid arm": {**IDEAL, "plant.flex.enabled": False},
+    "delay, current lag, load": {
+        **IDEAL, "controller.delay_samples": 2, "plant.current_loop_lag_s": 2e-4,
+        "plant.disturbance.load_torque": [0.5, -0.3], "plant.disturbance.start_s": 0.1,
+        "plant.disturbance.sine_amplitude": [0.2, 0.1], "plant.disturbance.sine_frequency_hz": 7.0,
+    },
+    "notch, no friction, 3 substeps": {
+        **IDEAL, "controller.feedback": "notch", "plant.friction.coulomb": 0.0, "sim.substeps": 3,
+    },
+    "saturating raw feedback": {**IDEAL, "controller.feedback": "raw", "plant.torque_limit": [3.0, 2.0]},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("overrides", EQUIVALENCE_CASES.values(), ids=EQUIVALENCE_CASES.keys())
+def test_compiled_loop_equals_readable_loop(overrides: dict) -> None:
+    """Plant.rhs + ServoController.step under the same RK4 give the same states to 1e-12."""
+    scenario = sc.resolve(sc.load(), {**SHORT, **overrides})
+    fast = simulate(scenario)
+    slow = simulate(sc.resolve(scenario, {"sim.engine": "python"}))
+    assert (fast.metrics["engine"], slow.metrics["engine"]) == ("compiled", "python")
+    assert len(fast.timeseries) == len(slow.timeseries)
+    tolerances = {**dict.fromkeys(STATES, 1e-12), **SIGNALS}
+    for name, tol in tolerances.items():
+        for m in ("m1", "m2"):
+            a, b = fast.timeseries[f"{name}.{m}"], slow.timeseries[f"{name}.{m}"]
+            scale = max(1.0, float(np.abs(b).max()))
+            np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale, err_msg=f"{name}.{m}")
+    if scenario["sensor"]["counts_per_rev"]:
+        for m in ("m1", "m2"):  # the same noise draws, the same counts
+            np.testing.assert_array_equal(fast.timeseries[f"theta_encoder.{m}"], slow.timeseries[f"theta_encoder.{m}"])
+    for key in ("diverged", "stopped_on_saturation_at_s", "saturated"):
+        assert fast.metrics[key] == slow.metrics[key]
+
+
+def test_rk4_is_within_the_accuracy_bound_of_tight_dop853() -> None:
+    """The default (2 substeps) against DOP853 rtol 1e-10: wafer ≤ 1e-8 m, tracking ≤ 5e-8 rad."""
+    scenario = sc.resolve(sc.load(), {**IDEAL, "trajectory.settle_s": 0.1})
+    fast = simulate(scenario).timeseries
+    ref = simulate(sc.resolve(scenario, {"sim.integrator": "ode:dop853", "sim.rtol": 1e-10, "sim.atol": 1e-12}))
+    ref = ref.timeseries
+    wafer = np.hypot(fast["wafer_x"] - ref["wafer_x"], fast["wafer_y"] - ref["wafer_y"]).max()
+    tracking = max(np.abs(fast[f"theta_rotor.{m}"] - ref[f"theta_rotor.{m}"]).max() for m in ("m1", "m2"))
+    assert wafer <= 1e-8, wafer
+    assert tracking <= 5e-8, tracking
+    one_substep = simulate(sc.resolve(scenario, {"sim.substeps": 1})).timeseries
+    coarse = np.hypot(one_substep["wafer_x"] - ref["wafer_x"], one_substep["wafer_y"] - ref["wafer_y"]).max()
+    assert coarse > 4 * wafer, "halving the RK4 step should cut the error by about 16"
+
+
+def test_compiled_engine_refuses_scipy_integrators() -> None:
+    from ddrobot.errors import InputError
+
+    scenario = sc.resolve(sc.load(), {**SHORT, "sim.engine": "compiled", "sim.integrator": "ode:dop853"})
+    with pytest.raises(InputError, match="sim.engine"):
+        simulate(scenario)

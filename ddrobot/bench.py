@@ -1,9 +1,26 @@
-"""``ddrobot bench``: the performance figures (timings go here, never in tests)."""
+"""``ddrobot bench``: the performance figures (timings go here, never in tests).
+
+Everything is measured in one process, side by side, on the paper scenario: the compiled loop
+(the default: RK4, 2 substeps, numba kernels) against scipy's ``ode:dop853`` at rtol 1e-6 on the
+readable loop, accuracy against ``ode:dop853`` at rtol 1e-10 with an ideal encoder (with the
+quantized one a 1e-10 rad difference flips a count), sweeps on an embedded Dask cluster with its
+start-up included, scaling with duration and number of cases, peak memory and compile time.
+Each figure is ``{"value": …, "unit": …}``; ``--quick`` measures the cheap ones only (CI).
+"""
 
 from __future__ import annotations
 
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
+from importlib import metadata
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -11,8 +28,15 @@ import numpy as np
 from ddrobot import scenario as sc
 from ddrobot.simulation import build_plant, build_robot, build_servo, simulate
 
-INTEGRATOR_CANDIDATES = (("ode:dop853", 1e-6, 1e-8), ("ode:dopri5", 1e-6, 1e-8), ("RK45", 1e-6, 1e-8),
-                         ("LSODA", 1e-6, 1e-8))  # fmt: skip
+IDEAL_ENCODER = {"sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0}
+SCIPY = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-6, "sim.atol": 1e-8}
+REFERENCE = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-10, "sim.atol": 1e-12}
+SWEEP_REPEATS = 4  # repeats (seeds) of the shipped sweep specs in the sweep figures
+
+
+def figure(value: float | int | None, unit: str) -> dict[str, Any]:
+    """One benchmark figure with its unit."""
+    return {"value": value, "unit": unit}
 
 
 def per_call_us(fn: Callable[[], Any], seconds: float = 0.3) -> float:
@@ -34,9 +58,37 @@ def per_call_us(fn: Callable[[], Any], seconds: float = 0.3) -> float:
     return 1e6 * best
 
 
-def run_bench(integrators: bool = True) -> dict[str, Any]:
-    """Measure model, plant, controller and whole-run costs on the paper scenario."""
-    scenario = sc.load()
+def best_wall(scenario: dict[str, Any], repeats: int) -> tuple[float, dict[str, Any]]:
+    """Best wall time (s) of ``repeats`` runs and the metrics of the last."""
+    best, metrics = np.inf, {}
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        metrics = simulate(scenario).metrics
+        best = min(best, time.perf_counter() - t0)
+    return best, metrics
+
+
+def environment() -> dict[str, Any]:
+    """Machine and versions the figures were taken on."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = {"python": platform.python_version()}
+    for name, dist in (("numpy", "numpy"), ("scipy", "scipy"), ("numba", "numba"), ("pinocchio", "pin"),
+                       ("dask", "dask")):  # fmt: skip
+        try:
+            versions[name] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {"cores": os.cpu_count(), "cpu": cpu, "versions": versions}
+
+
+def _components(scenario: dict[str, Any]) -> dict[str, Any]:
     robot = build_robot(scenario, controller=False)
     plant = build_plant(scenario)
     servo = build_servo(scenario, build_robot(scenario, controller=True))
@@ -44,33 +96,201 @@ def run_bench(integrators: bool = True) -> dict[str, Any]:
     dtheta = np.array([0.8, -0.6])
     y = plant.initial_state(theta)
     y[4:8] = [0.8, -0.6, 0.8, -0.6]
-    tau = np.array([1.0, -0.5])
+    tau, zero = np.array([1.0, -0.5]), np.zeros(2)
     state = servo.reset(theta)
-    zero = np.zeros(2)
-    out: dict[str, Any] = {
-        "mass_matrix_plus_bias_us": per_call_us(
-            lambda: (robot.mass_matrix(theta), robot.bias(theta, dtheta))
+    return {
+        "pinocchio_mass_matrix_plus_bias": figure(
+            per_call_us(lambda: (robot.mass_matrix(theta), robot.bias(theta, dtheta))), "us"
         ),
-        "dynamics_us": per_call_us(lambda: robot.dynamics(theta, dtheta)),
-        "plant_rhs_us": per_call_us(lambda: plant.rhs(0.1, y, tau)),
-        "servo_tick_us": per_call_us(lambda: servo.step(state, theta, theta, zero, zero)),
+        "pinocchio_dynamics": figure(per_call_us(lambda: robot.dynamics(theta, dtheta)), "us"),
+        "python_plant_rhs": figure(per_call_us(lambda: plant.rhs(0.1, y, tau)), "us"),
+        "python_servo_tick": figure(per_call_us(lambda: servo.step(state, theta, theta, zero, zero)), "us"),
     }
-    result = simulate(scenario)
-    out["paper_run"] = {
-        "integrator": scenario["sim"]["integrator"],
-        "wall_time_s": result.metrics["wall_time_s"],
-        "sim_time_s": result.metrics["sim_time_s"],
-        "real_time_factor": result.metrics["real_time_factor"],
-        "us_per_tick": 1e6 * result.metrics["wall_time_s"] / len(result.timeseries),
-        "rhs_per_tick": result.metrics["rhs_evaluations_per_tick"],
+
+
+def _single_run(paper: dict[str, Any], quick: bool) -> dict[str, Any]:
+    wall, metrics = best_wall(paper, 3 if quick else 7)
+    sim_time = metrics["sim_time_s"]
+    ticks = int(round(sim_time * paper["controller"]["rate_hz"])) + 1
+    out: dict[str, Any] = {
+        "engine": metrics["engine"],
+        "integrator": f"{paper['sim']['integrator']} x{paper['sim']['substeps']}",
+        "wall_time_s": figure(wall, "s"),
+        "sim_time_s": figure(sim_time, "s"),
+        "real_time_factor": figure(sim_time / wall, "x"),
+        "us_per_tick": figure(1e6 * wall / ticks, "us"),
+        "rhs_per_tick": figure(metrics["rhs_evaluations_per_tick"], "1"),
     }
-    if integrators:
-        out["integrators"] = []
-        for method, rtol, atol in INTEGRATOR_CANDIDATES:
-            s = sc.resolve(scenario, {"sim.integrator": method, "sim.rtol": rtol, "sim.atol": atol})
-            m = simulate(s).metrics
-            out["integrators"].append({
-                "integrator": method, "rtol": rtol, "atol": atol, "wall_time_s": m["wall_time_s"],
-                "real_time_factor": m["real_time_factor"], "rhs_per_tick": m["rhs_evaluations_per_tick"],
-            })  # fmt: skip
+    if quick:
+        return out
+    readable = sc.resolve(paper, {"sim.engine": "python"})
+    out["python_rk4_wall_time_s"] = figure(best_wall(readable, 1)[0], "s")
+    ideal = sc.resolve(paper, IDEAL_ENCODER)
+    fast = simulate(ideal)
+    ref = simulate(sc.resolve(ideal, REFERENCE))
+    a, b = fast.timeseries, ref.timeseries
+    wafer = np.hypot(a["wafer_x"] - b["wafer_x"], a["wafer_y"] - b["wafer_y"]).max()
+    tracking = max(np.abs(a[f"theta_rotor.{m}"] - b[f"theta_rotor.{m}"]).max() for m in ("m1", "m2"))
+    rms = np.array(fast.metrics["tracking_error_rms"]) / np.array(ref.metrics["tracking_error_rms"]) - 1
+    out["max_wafer_deviation_m"] = figure(float(wafer), "m")
+    out["max_tracking_deviation_rad"] = figure(float(tracking), "rad")
+    out["tracking_rms_change"] = figure(float(np.abs(rms).max()), "1")
+    out["reference"] = "ode:dop853 rtol 1e-10 atol 1e-12, ideal encoder"
     return out
+
+
+def _scipy_run(paper: dict[str, Any]) -> dict[str, Any]:
+    wall, metrics = best_wall(sc.resolve(paper, SCIPY), 1)
+    return {
+        "integrator": "ode:dop853 rtol 1e-6 (python engine)",
+        "wall_time_s": figure(wall, "s"),
+        "real_time_factor": figure(metrics["sim_time_s"] / wall, "x"),
+        "rhs_per_tick": figure(metrics["rhs_evaluations_per_tick"], "1"),
+    }
+
+
+def _sweep_figures(workers: int) -> dict[str, Any]:
+    from ddrobot.sweep import execute, load_spec
+
+    out: dict[str, Any] = {"workers": workers, "repeats": SWEEP_REPEATS}
+    experiments = sc.EXPERIMENTS
+    for name, spec_file in (("same_arm", "observer_filter_sweep.toml"), ("payload", "payload_sweep.toml")):
+        spec = load_spec(experiments / spec_file)
+        spec = load_spec({**_spec_data(spec), "repeats": SWEEP_REPEATS})
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            run = execute(spec, tmp, workers=workers, progress=False)
+            wall = time.perf_counter() - t0
+        sim = float(run.table["sim_time_s"].sum())
+        out[name] = {
+            "spec": spec_file,
+            "cases": len(run.table),
+            "wall_time_s": figure(wall, "s"),
+            "sim_seconds_per_wall_second": figure(sim / wall, "s/s"),
+            "steady_sim_seconds_per_wall_second": figure(sim / run.elapsed_s, "s/s"),
+        }
+    return out
+
+
+def _spec_data(spec: Any) -> dict[str, Any]:
+    import tomllib
+
+    return tomllib.loads(spec.to_toml())
+
+
+def _scaling(paper: dict[str, Any]) -> dict[str, Any]:
+    """Log-log slope of wall time against simulated duration and against the number of cases."""
+    durations = (0.5, 1.0, 3.0)
+    walls = []
+    move, settle = paper["trajectory"]["duration_s"], paper["trajectory"]["settle_s"]
+    for f in durations:  # the move and its settle both stretched by f
+        s = sc.resolve(paper, {"trajectory.duration_s": f * move, "trajectory.settle_s": f * settle})
+        walls.append(best_wall(s, 3)[0])
+    duration_exp = float(np.polyfit(np.log(durations), np.log(walls), 1)[0])
+    counts, case_walls = (1, 2, 4), []
+    for n in counts:
+        t0 = time.perf_counter()
+        for i in range(n):
+            simulate(sc.resolve(paper, {"sensor.seed": 100 + i}))
+        case_walls.append(time.perf_counter() - t0)
+    cases_exp = float(np.polyfit(np.log(counts), np.log(case_walls), 1)[0])
+    return {
+        "duration_exponent": figure(duration_exp, "1"),
+        "duration_walls_s": figure([float(w) for w in walls], "s"),
+        "cases_exponent": figure(cases_exp, "1"),
+        "cases_walls_s": figure([float(w) for w in case_walls], "s"),
+    }
+
+
+def _child(code: str, env: dict[str, str] | None = None) -> dict[str, Any]:
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env={**os.environ, **(env or {})},
+        timeout=600, check=True,
+    )  # fmt: skip
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+_CHILD_RUN = """
+import json, resource, time
+t0 = time.perf_counter()
+from ddrobot import scenario as sc
+from ddrobot.fast_loop import compile_kernels
+ready = compile_kernels()
+from ddrobot.simulation import simulate
+simulate(sc.load())
+print(json.dumps({"compile_s": ready, "start_s": time.perf_counter() - t0,
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def _process_figures() -> dict[str, Any]:
+    """Compile time from an empty numba cache, cached start-up and peak memory of a fresh process."""
+    with tempfile.TemporaryDirectory() as cache:
+        cold = _child(_CHILD_RUN, {"NUMBA_CACHE_DIR": cache})
+    warm = _child(_CHILD_RUN)
+    return {
+        "first_compile_s": figure(cold["compile_s"], "s"),
+        "cached_start_s": figure(warm["compile_s"], "s"),
+        "process_start_to_first_run_s": figure(warm["start_s"], "s"),
+        "single_run_mb": figure(warm["rss_mb"], "MB"),
+    }
+
+
+def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
+    """Measure the paper scenario's loop, sweeps and scaling (``quick``: the cheap figures)."""
+    paper = sc.load()
+    simulate(paper)  # compile or load the kernels before timing anything
+    out: dict[str, Any] = {"environment": environment(), "components": _components(paper)}
+    out["single_run"] = _single_run(paper, quick)
+    if quick:
+        return out
+    out["scipy_run"] = _scipy_run(paper)
+    out["speedup_vs_scipy"] = figure(
+        out["scipy_run"]["wall_time_s"]["value"] / out["single_run"]["wall_time_s"]["value"], "x"
+    )
+    out["scaling"] = _scaling(paper)
+    process = _process_figures()
+    out["first_compile_s"] = process.pop("first_compile_s")
+    t0 = time.perf_counter()
+    out["sweep"] = _sweep_figures(workers)
+    sweep_wall = time.perf_counter() - t0
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    out["peak_rss_mb"] = {
+        "single_run": process.pop("single_run_mb"),
+        "sweep_worker": figure(children, "MB"),
+        "bench_process": figure(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "MB"),
+    }
+    out["start_up"] = process
+    out["reproduce"] = _reproduce_figures()
+    out["sweep"]["bench_wall_s"] = figure(sweep_wall, "s")
+    return out
+
+
+def _reproduce_figures() -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "ddrobot.cli", "reproduce", "--out", tmp], capture_output=True, check=True,
+            timeout=1800,
+        )  # fmt: skip
+        wall = time.perf_counter() - t0
+    return {"wall_time_s": figure(wall, "s"), "command": "ddrobot reproduce (fresh process)"}
+
+
+def render(figures: dict[str, Any]) -> str:
+    """The figures as the CLI prints them: one line each, nested keys joined by dots."""
+    lines: list[str] = []
+
+    def walk(prefix: str, node: Any) -> None:
+        if isinstance(node, dict) and set(node) == {"value", "unit"}:
+            value = node["value"]
+            text = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, list) else f"{value:.4g}"
+            lines.append(f"{prefix:<52} {text} {node['unit']}")
+        elif isinstance(node, dict):
+            for key, child in node.items():
+                walk(f"{prefix}.{key}" if prefix else key, child)
+        else:
+            lines.append(f"{prefix:<52} {node}")
+
+    walk("", figures)
+    return "\n".join(lines)

@@ -167,27 +167,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from ddrobot.bench import run_bench
+    from ddrobot.bench import render, run_bench
 
-    figures = run_bench(integrators=not args.quick)
-    if args.json:
-        print(json.dumps(figures, indent=2))
-        return 0
-    run = figures["paper_run"]
-    print(f"mass_matrix + bias        {figures['mass_matrix_plus_bias_us']:.1f} µs per call")
-    print(f"dynamics (M and h, once)  {figures['dynamics_us']:.1f} µs")
-    print(f"plant right-hand side     {figures['plant_rhs_us']:.1f} µs")
-    print(f"servo tick (estimators + computed torque, real model)  {figures['servo_tick_us']:.1f} µs")
-    print(
-        f"paper run ({run['integrator']})  {run['wall_time_s']:.2f} s wall for {run['sim_time_s']:.2f} s, "
-        f"{run['real_time_factor']:.2f}× real time, {run['us_per_tick']:.0f} µs/tick, "
-        f"{run['rhs_per_tick']:.1f} RHS calls/tick"
-    )
-    for row in figures.get("integrators", []):
-        print(
-            f"  {row['integrator']:<11} rtol {row['rtol']:.0e}  {row['wall_time_s']:.2f} s  "
-            f"{row['real_time_factor']:.2f}× real time  {row['rhs_per_tick']:.1f} RHS/tick"
-        )
+    if args.workers < 1:
+        raise InputError(f"--workers: {args.workers} is not allowed; at least 1")
+    figures = run_bench(quick=args.quick, workers=args.workers)
+    print(json.dumps(figures, indent=2) if args.json else render(figures))
     return 0
 
 
@@ -243,7 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="performance figures")
     bench.add_argument("--json", action="store_true", help="print JSON")
-    bench.add_argument("--quick", action="store_true", help="skip the integrator comparison")
+    bench.add_argument("--quick", action="store_true", help="the cheap figures only (seconds; what CI runs)")
+    bench.add_argument("--workers", type=int, default=2, metavar="N", help="sweep workers (default 2)")
     bench.set_defaults(func=_cmd_bench)
 
     # Commands defined in their own modules: each module's add_cli(sub) adds its subparser.

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -144,7 +145,7 @@ class RobotModel:
             xml, p = read_urdf_text(path)
         else:
             xml, p = urdf_xml, Path(path) if path is not None else BUNDLED_URDF
-        root = parse_urdf(xml, str(p))
+        root = _parsed(xml, str(p))
         has_mimic = any(j.find("mimic") is not None for j in root.iter("joint"))
         if drive is None:
             drive = "absolute" if has_mimic else "relative"
@@ -306,3 +307,9 @@ class RobotModel:
 @functools.lru_cache(maxsize=64)
 def _cached_model(spec: ModelSpec) -> RobotModel:
     return RobotModel(spec)
+
+
+@functools.lru_cache(maxsize=16)
+def _parsed(xml: str, source: str) -> ET.Element:
+    """parse_urdf, once per URDF text (from_urdf only reads the tree)."""
+    return parse_urdf(xml, source)

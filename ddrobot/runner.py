@@ -41,8 +41,11 @@ def run_jobs(
     jobs: Iterable[Job], workers: int | None = None, progress: bool = True, desc: str = "runs"
 ) -> dict[str, dict[str, Any]]:
     """Run jobs on ``workers`` processes (default: all cores); metrics by job name."""
+    from ddrobot.fast_loop import compile_kernels
+
     jobs = list(jobs)
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    compile_kernels()  # fill numba's cache once here, not in every worker
     out: dict[str, dict[str, Any]] = {}
     bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress, leave=False)
     # longest first (raw feedback vibrates and makes the integrator work hardest)

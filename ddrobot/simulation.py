@@ -135,11 +135,17 @@ class RunResult:
     """A finished run: metrics (plain data), the per-tick time series and the resolved scenario."""
 
     metrics: dict[str, Any]
-    timeseries: pd.DataFrame
+    timeseries: pd.DataFrame | None
     scenario: dict[str, Any]
 
 
-def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str | None = None) -> RunResult:
+def simulate(
+    scenario: dict[str, Any],
+    *,
+    progress: bool = False,
+    urdf_xml: str | None = None,
+    keep_timeseries: bool = True,
+) -> RunResult:
     """Run one resolved scenario.
 
     Parameters
@@ -150,6 +156,9 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
         Show a progress bar on stderr.
     urdf_xml : str, optional
         URDF text to use instead of reading ``robot.urdf`` (workers on other machines).
+    keep_timeseries : bool
+        Build the per-tick DataFrame (``False``: metrics only, as sweeps need; ``timeseries`` is
+        then None).
     """
     wall0 = time.perf_counter()
     c, sim, traj = scenario["controller"], scenario["sim"], scenario["trajectory"]
@@ -185,8 +194,8 @@ def simulate(scenario: dict[str, Any], *, progress: bool = False, urdf_xml: str 
         loop = _run_loop(**loop_args, stepper=stepper)
     log, n_done = loop.log, loop.ticks
     diverged_at, saturated_at = loop.diverged_at, loop.saturated_at
-    frame, arrays = _timeseries(log, ref, plant, n_done)
-    sim_time = float(frame["t"].iloc[-1])
+    frame, arrays = _timeseries(log, ref, plant, n_done, keep_timeseries)
+    sim_time = float(arrays["t"][-1])
     metrics = {
         "feedback": c["feedback"],
         **compute_metrics(arrays, move.duration, scenario["plant"]["wafer_friction"]),
@@ -377,10 +386,10 @@ def _progress(total: int, enabled: bool) -> Any:
 
 
 def _timeseries(
-    log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int
-) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
-    """The time series (one row per tick, per-motor columns ``name.m1`` …) and the same signals
-    as arrays ((N,) or (N, n)) for the metrics."""
+    log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int, frame: bool = True
+) -> tuple[pd.DataFrame | None, dict[str, np.ndarray]]:
+    """The time series (one row per tick, per-motor columns ``name.m1`` …; None unless ``frame``)
+    and the same signals as arrays ((N,) or (N, n)) for the metrics."""
     log = {k: v[:n] for k, v in log.items()}
     log["theta_ref"], log["dtheta_ref"], log["ddtheta_ref"] = ref.theta[:n], ref.dtheta[:n], ref.ddtheta[:n]
     log["twist"] = log["theta_rotor"] - log["theta_link"]
@@ -398,10 +407,12 @@ def _timeseries(
         "wafer_error": np.linalg.norm(wafer - ref.wafer_position[:n], axis=1),
         "wafer_distance": np.linalg.norm(wafer - target, axis=1),
     }  # fmt: skip
+    arrays = {**{name: log[name] for name in MOTOR_SIGNALS}, **scalars}
+    if not frame:
+        return None, arrays
     columns: dict[str, np.ndarray] = {"t": scalars["t"]}
     for name in MOTOR_SIGNALS:
         for i in range(plant.n):
             columns[f"{name}.m{i + 1}"] = log[name][:, i]
     columns.update({k: v for k, v in scalars.items() if k != "t"})
-    arrays = {**{name: log[name] for name in MOTOR_SIGNALS}, **scalars}
     return pd.DataFrame(columns, copy=False), arrays

@@ -290,7 +290,7 @@ def run_case(scenario: dict[str, Any], urdf_xml: str) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     try:
-        metrics = simulate(scenario, urdf_xml=urdf_xml).metrics
+        metrics = simulate(scenario, urdf_xml=urdf_xml, keep_timeseries=False).metrics
     except Exception as exc:  # a broken case is a result of the sweep, not the end of it
         return {"status": "failed", "message": _error_text(exc), "wall_time_s": time.perf_counter() - t0}
     diverged = bool(metrics["diverged"])
@@ -301,6 +301,31 @@ def run_case(scenario: dict[str, Any], urdf_xml: str) -> dict[str, Any]:
         "wall_time_s": time.perf_counter() - t0,
         "metrics": flat,
     }
+
+
+def run_batch(scenarios: list[dict[str, Any]], urdf_xml: str) -> list[dict[str, Any]]:
+    """:func:`run_case` for several cases in one task (on a worker).
+
+    The cases of a batch share one arm (see :func:`arm_key`), so the worker builds its Pinocchio
+    models once (``RobotModel.from_spec`` keeps them) and the batch pays one task's overhead.
+    Each case runs exactly as it runs alone: the rows are those of single runs.
+    """
+    return [run_case(scenario, urdf_xml) for scenario in scenarios]
+
+
+def arm_key(scenario: dict[str, Any]) -> str:
+    """What fixes a case's rigid-body models (URDF, rotors, payload, mass scales): the batch key."""
+    keys = ("robot.urdf", "robot.rotor_inertia", "plant.payload", "plant.mass_scale", "controller.model")
+    return json.dumps([sc.get(scenario, k) for k in keys], sort_keys=True)
+
+
+def batches(cases: list[Case], workers: int) -> list[list[Case]]:
+    """Cases grouped by arm and cut into batches: about four per worker, at most 16 cases each."""
+    size = max(1, min(16, math.ceil(len(cases) / (4 * max(workers, 1)))))
+    groups: dict[str, list[Case]] = {}
+    for case in cases:
+        groups.setdefault(arm_key(case.scenario), []).append(case)
+    return [group[i : i + size] for group in groups.values() for i in range(0, len(group), size)]
 
 
 # ----------------------------------------------------------------------------------------- results
@@ -387,37 +412,41 @@ def _client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
 
 
 def _run_cases(cases: list[Case], results: Path, client: Client, total: int, progress: bool) -> float:
-    """Run ``cases`` on the cluster, writing each row as it arrives; returns the wall time, s."""
+    """Run ``cases`` on the cluster in batches, writing each row as its batch arrives; returns the
+    wall time, s."""
     from distributed import as_completed
     from tqdm import tqdm
 
     urdf = {p: read_urdf_text(p)[0] for p in {c.scenario["robot"]["urdf"] for c in cases}}
     t0 = time.perf_counter()
+    groups = batches(cases, len(client.scheduler_info().get("workers", {})) or 1)
     futures = client.map(
-        run_case,
-        [c.scenario for c in cases],
-        [urdf[c.scenario["robot"]["urdf"]] for c in cases],
-        key=[f"ddrobot-case-{c.case_id}" for c in cases],
+        run_batch,
+        [[c.scenario for c in group] for group in groups],
+        [urdf[group[0].scenario["robot"]["urdf"]] for group in groups],
+        key=[f"ddrobot-batch-{group[0].case_id}-{len(group)}" for group in groups],
     )
-    by_key = {f.key: c for f, c in zip(futures, cases, strict=True)}
+    by_key = {f.key: group for f, group in zip(futures, groups, strict=True)}
     pending = as_completed(futures)
     del futures  # only `pending` holds the futures: each result is released once written
     counts: Counter[str] = Counter()
     bar = tqdm(total=total, initial=total - len(cases), unit="case", desc="sweep", disable=not progress)
     with bar:
         for future in pending:
-            case = by_key.pop(future.key)
+            group = by_key.pop(future.key)
             if future.status == "cancelled":
-                raise ClusterLost(f"sweep: the cluster dropped case {case.case_id} (scheduler lost?); "
+                raise ClusterLost(f"sweep: the cluster dropped case {group[0].case_id} (scheduler lost?); "
                                    "rerun to resume")  # fmt: skip
             if future.status == "finished":
-                outcome = future.result()
-            else:  # e.g. KilledWorker: the case crashed its worker every time it ran
-                outcome = {"status": "failed", "message": _error_text(future.exception()), "wall_time_s": 0.0}
-            _write_row(results, case, outcome)
-            counts[outcome["status"]] += 1
+                outcomes = future.result()
+            else:  # e.g. KilledWorker: the batch crashed its worker every time it ran
+                failed = {"status": "failed", "message": _error_text(future.exception()), "wall_time_s": 0.0}
+                outcomes = [failed] * len(group)
+            for case, outcome in zip(group, outcomes, strict=True):
+                _write_row(results, case, outcome)
+                counts[outcome["status"]] += 1
             bar.set_postfix_str(f"diverged {counts['diverged']}, failed {counts['failed']}", refresh=False)
-            bar.update()
+            bar.update(len(group))
     return time.perf_counter() - t0
 
 
@@ -464,6 +493,10 @@ def execute(
     todo = [c for c in cases if c.case_id not in done]
     elapsed = 0.0
     if todo:
+        if scheduler is None:
+            from ddrobot.fast_loop import compile_kernels
+
+            compile_kernels()  # fill numba's cache once here, not in every new worker
         with _client(workers, scheduler) as client:
             for case in todo:  # old rows (failed, or forced) go once the cluster is reachable
                 if case.case_id in files:

@@ -39,7 +39,7 @@ def _models() -> list[tuple[str, RobotModel]]:
         ("link side", arm.without_rotors()),
         ("payload, scaled", RobotModel.from_urdf(payload=Payload(0.7, 3e-3, 0.03), mass_scale=0.85)),
     ]
-    for name in ("double_pendulum_description/urdf/double_pendulum.urdf", "ur_description/urdf/ur5_robot.urdf"):
+    for name in ("double_pendulum_description/urdf/double_pendulum.urdf", "ur_description/urdf/ur5_robot.urdf"):  # noqa: E501
         path = _robots() / name
         if path.exists():
             models.append((path.stem, RobotModel.from_urdf(path)))
@@ -109,7 +109,8 @@ def test_servo_kernel_equals_servo_controller_step(overrides: dict) -> None:
     dtheta_r = np.stack([-1.2 * np.cos(3 * t), 1.0 * np.cos(2 * t)], axis=1)
     ddtheta_r = np.stack([3.6 * np.sin(3 * t), -2.0 * np.sin(2 * t)], axis=1)
     q = 2 * np.pi / 2**18
-    theta = np.round((theta_r + 1e-3 * np.sin(40 * t)[:, None]) / q + 0.5 * rng.standard_normal((n_ticks, 2))) * q
+    angle = theta_r + 1e-3 * np.sin(40 * t)[:, None]
+    theta = np.round(angle / q + 0.5 * rng.standard_normal((n_ticks, 2))) * q
     state = servo.reset(theta[0])
     readable = [servo.step(state, theta[k], theta_r[k], dtheta_r[k], ddtheta_r[k]) for k in range(n_ticks)]
     sk = fl.servo_kernel(servo, 2)
@@ -165,7 +166,8 @@ def test_compiled_loop_equals_readable_loop(overrides: dict) -> None:
             np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale, err_msg=f"{name}.{m}")
     if scenario["sensor"]["counts_per_rev"]:
         for m in ("m1", "m2"):  # the same noise draws, the same counts
-            np.testing.assert_array_equal(fast.timeseries[f"theta_encoder.{m}"], slow.timeseries[f"theta_encoder.{m}"])
+            column = f"theta_encoder.{m}"
+            np.testing.assert_array_equal(fast.timeseries[column], slow.timeseries[column])
     for key in ("diverged", "stopped_on_saturation_at_s", "saturated"):
         assert fast.metrics[key] == slow.metrics[key]
 
@@ -174,8 +176,8 @@ def test_rk4_is_within_the_accuracy_bound_of_tight_dop853() -> None:
     """The default (2 substeps) against DOP853 rtol 1e-10: wafer ≤ 1e-8 m, tracking ≤ 5e-8 rad."""
     scenario = sc.resolve(sc.load(), {**IDEAL, "trajectory.settle_s": 0.1})
     fast = simulate(scenario).timeseries
-    ref = simulate(sc.resolve(scenario, {"sim.integrator": "ode:dop853", "sim.rtol": 1e-10, "sim.atol": 1e-12}))
-    ref = ref.timeseries
+    tight = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-10, "sim.atol": 1e-12}
+    ref = simulate(sc.resolve(scenario, tight)).timeseries
     wafer = np.hypot(fast["wafer_x"] - ref["wafer_x"], fast["wafer_y"] - ref["wafer_y"]).max()
     tracking = max(np.abs(fast[f"theta_rotor.{m}"] - ref[f"theta_rotor.{m}"]).max() for m in ("m1", "m2"))
     assert wafer <= 1e-8, wafer
@@ -191,3 +193,29 @@ def test_compiled_engine_refuses_scipy_integrators() -> None:
     scenario = sc.resolve(sc.load(), {**SHORT, "sim.engine": "compiled", "sim.integrator": "ode:dop853"})
     with pytest.raises(InputError, match="sim.engine"):
         simulate(scenario)
+
+
+def test_a_batch_of_eight_equals_eight_single_runs() -> None:
+    """Sweep batches share a worker's models; each case's row is that of its single run."""
+    from ddrobot.sweep import Case, arm_key, batches, run_batch, run_case
+    from ddrobot.urdf_io import read_urdf_text
+
+    base = sc.resolve(sc.load(), SHORT)
+    scenarios = [
+        sc.resolve(base, {"controller.observer.bandwidth_hz": w, "sensor.seed": seed})
+        for w in (30.0, 40.0, 50.0, 60.0) for seed in (1, 2)
+    ]  # fmt: skip
+    xml = read_urdf_text(base["robot"]["urdf"])[0]
+    batch = run_batch(scenarios, xml)
+    for scenario, row in zip(scenarios, batch, strict=True):
+        single = run_case(scenario, xml)
+        assert row["status"] == single["status"] == "ok"
+        assert row["metrics"].keys() == single["metrics"].keys()
+        for key, value in single["metrics"].items():
+            if isinstance(value, float) and key != "real_time_factor":
+                np.testing.assert_allclose(row["metrics"][key], value, rtol=1e-12, atol=0, err_msg=key)
+    assert len({arm_key(s) for s in scenarios}) == 1
+    heavy = sc.resolve(base, {"plant.payload.mass": 0.5})
+    cases = [Case(str(i), {}, s) for i, s in enumerate([*scenarios, heavy])]
+    groups = batches(cases, workers=2)
+    assert sum(len(g) for g in groups) == 9 and all(len({arm_key(c.scenario) for c in g}) == 1 for g in groups)

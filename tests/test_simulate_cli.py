@@ -194,10 +194,13 @@ def test_bench_reports_the_performance_figures(cli) -> None:
     out = cli("bench", "--quick", "--json")
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
-    for key in ("mass_matrix_plus_bias_us", "dynamics_us", "plant_rhs_us", "servo_tick_us"):
-        assert figures[key] > 0
-    run = figures["paper_run"]
-    assert run["integrator"] == "ode:dop853" and run["rhs_per_tick"] > 1 and run["real_time_factor"] > 0
+    for key, unit in (("pinocchio_dynamics", "us"), ("python_plant_rhs", "us"), ("python_servo_tick", "us")):
+        assert figures["components"][key]["value"] > 0 and figures["components"][key]["unit"] == unit
+    run = figures["single_run"]
+    assert run["engine"] == "compiled" and run["integrator"] == "rk4 x2"
+    assert run["rhs_per_tick"]["value"] == 8 and run["real_time_factor"]["value"] > 0
+    env = figures["environment"]
+    assert env["cores"] >= 1 and {"python", "numpy", "scipy", "numba", "pinocchio"} <= set(env["versions"])
 
 
 def test_payload_from_the_urdf_or_from_the_scenario(cli, tmp_path) -> None:

@@ -81,10 +81,14 @@ def servo_kernel(servo: ServoController, n: int) -> ServoKernel:
     ints = np.zeros(4, dtype=np.int64)
     ints[k.I_NX], ints[k.I_SELECT] = est.discrete.nx, est._select
     ints[k.I_NOTCH], ints[k.I_DOB] = est.notch is not None, dob is not None
+    estimator = np.ascontiguousarray(est.discrete._S)
+    dob_system = np.zeros((1, 2, 3)) if dob is None else np.ascontiguousarray(dob.discrete._S)
     return ServoKernel(
         tree_of(motion.dynamics),
-        np.ascontiguousarray(est.discrete._S),
-        np.zeros((1, 2, 3)) if dob is None else np.ascontiguousarray(dob.discrete._S),
+        estimator,
+        k.nonzero_columns(estimator),
+        dob_system,
+        k.nonzero_columns(dob_system),
         gains,
         ints,
     )

@@ -397,7 +397,9 @@ class ServoKernel(NamedTuple):
 
     tree: Tree  # the controller's model
     estimator: np.ndarray  # (m, nx + ny, nx + 2): [Ad Bd; Cd Dd] of the combined estimators
+    estimator_nonzero: np.ndarray  # int64 (m, nx + ny, nx + 3): per row, count then column indices
     dob: np.ndarray  # (m, 2, 3): [Ad Bd; Cd Dd] of the disturbance observer (zeros without)
+    dob_nonzero: np.ndarray  # int64 (m, 2, 4)
     gains: np.ndarray  # (3, n)
     ints: np.ndarray  # int64 (4,)
 
@@ -542,17 +544,32 @@ def rk4_step(
             y[j] = y[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
+def nonzero_columns(system: np.ndarray) -> np.ndarray:
+    """Per channel and row of ``system`` (m, rows, cols): the count of non-zero entries, then
+    their column indices in ascending order (int64, (m, rows, cols + 1))."""
+    m, rows, cols = system.shape
+    table = np.zeros((m, rows, cols + 1), dtype=np.int64)
+    for c in range(m):
+        for r in range(rows):
+            idx = np.flatnonzero(system[c, r])
+            table[c, r, 0] = len(idx)
+            table[c, r, 1 : 1 + len(idx)] = idx
+    return table
+
+
 @nb.njit(**HOT)
-def _lti_step(system: np.ndarray, buf: np.ndarray, nx: int, out: np.ndarray) -> None:
+def _lti_step(system: np.ndarray, nonzero: np.ndarray, buf: np.ndarray, nx: int, out: np.ndarray) -> None:
     """One step of per-channel [Ad Bd; Cd Dd] on buf = [x, u] (x updated; outputs in out), summed
-    in the order of :meth:`controllers.DiscreteSystem.step`, so both give the same bits."""
-    rows, cols = system.shape[1], system.shape[2]
+    in the order of :meth:`controllers.DiscreteSystem.step`, so both give the same bits. The
+    exact zeros of the block-sparse interconnection are skipped (adding 0·x changes no bit)."""
+    rows = system.shape[1]
     shared = system.shape[0] == 1
     for c in range(buf.shape[0]):
         ch = 0 if shared else c
         for r in range(rows):
             acc = 0.0
-            for k in range(cols):
+            for q in range(1, nonzero[ch, r, 0] + 1):
+                k = nonzero[ch, r, q]
                 acc += system[ch, r, k] * buf[c, k]
             out[c, r] = acc
         for r in range(nx):
@@ -577,7 +594,7 @@ def servo_step(
     for i in range(n):
         est[i, nx] = theta[i]
         est[i, nx + 1] = signals[0, i]
-    _lti_step(sk.estimator, est, nx, out)
+    _lti_step(sk.estimator, sk.estimator_nonzero, est, nx, out)
     v = sc.acc
     for i in range(n):
         vel = out[i, nx + sk.ints[I_SELECT]]
@@ -588,7 +605,7 @@ def servo_step(
         for i in range(n):
             dob[i, 1] = signals[3, i]
             dob[i, 2] = signals[0, i]
-        _lti_step(sk.dob, dob, 1, sc.dob_out)
+        _lti_step(sk.dob, sk.dob_nonzero, dob, 1, sc.dob_out)
         for i in range(n):
             signals[2, i] = sc.dob_out[i, 1]
             v[i] = v[i] - signals[2, i]

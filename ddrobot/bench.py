@@ -31,7 +31,7 @@ from ddrobot.simulation import build_plant, build_robot, build_servo, simulate
 IDEAL_ENCODER = {"sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0}
 SCIPY = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-6, "sim.atol": 1e-8}
 REFERENCE = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-10, "sim.atol": 1e-12}
-SWEEP_REPEATS = 4  # repeats (seeds) of the shipped sweep specs in the sweep figures
+SWEEP_REPEATS = 8  # repeats (seeds) of the shipped sweep specs in the sweep figures
 
 
 def figure(value: float | int | None, unit: str) -> dict[str, Any]:

@@ -87,13 +87,16 @@ def _summary_lines(metrics: dict) -> str:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
+    from ddrobot.fast_loop import compile_kernels
     from ddrobot.results import write_result
-    from ddrobot.simulation import simulate
+    from ddrobot.simulation import choose_engine, simulate
 
     overrides = list(args.set or [])
     if args.feedback is not None:
         overrides.append(f"controller.feedback={json.dumps(args.feedback)}")
     scenario = sc.load(args.scenario, overrides)
+    if choose_engine(scenario["sim"]) == "compiled":
+        compile_kernels()  # once per process (numba's cache): not part of the run's wall time
     result = simulate(scenario, progress=not args.json and sys.stderr.isatty())
     folder = write_result(args.out, result.metrics, result.timeseries, scenario)
     if args.json:

@@ -224,71 +224,76 @@ def _backward(tree: Tree, body: np.ndarray, col: int, out: np.ndarray, row: int)
 
 @nb.njit(cache=True, inline="always")
 def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -> None:
-    """Joint-space inertia M_q in vec[_MQ:], column j = RNEA at v = 0, q̈ = e_j, no gravity.
-
-    ``column[i]`` (21 wide, rotation copied from ``body``) holds body i's angular and linear
-    acceleration (9:15) for the column being computed, then its force (15:21).
+    """Joint-space inertia M_q in vec[_MQ:] by the composite-rigid-body algorithm (Pinocchio's
+    ``crba``): each subtree's mass, first moment and inertia about its joint origin are summed
+    from the leaves inwards; M_q[a, b] collects Sᵀ I_c S along the chain (mimic joints add their
+    scaling on both sides). ``column[i]`` holds the composite of body i: mass, first moment (3),
+    inertia about the origin (9, row-major), in body i's frame.
     """
     bodies, links = tree.bodies, tree.links
     nb_, nv = links.shape[0], vec.shape[1]
-    for i in range(nb_):
-        for k in range(9):
-            column[i, k] = body[i, k]
-    for j in range(nv):
-        for i in range(nb_):
-            p = links[i, 0]
-            if p < 0:
-                al0 = al1 = al2 = a0 = a1 = a2 = 0.0
-            else:
-                al0, al1, al2 = column[p, 9], column[p, 10], column[p, 11]
-                c0, c1, c2 = _cross(
-                    al0, al1, al2, bodies[i, _POS], bodies[i, _POS + 1], bodies[i, _POS + 2]
-                )
-                a0, a1, a2 = column[p, 12] + c0, column[p, 13] + c1, column[p, 14] + c2
-                al0, al1, al2 = _to_child(column, i, al0, al1, al2)
-                a0, a1, a2 = _to_child(column, i, a0, a1, a2)
-            if links[i, 1] == j:
-                g = bodies[i, _SCALE]
-                al0, al1, al2 = (
-                    al0 + bodies[i, _AXIS] * g,
-                    al1 + bodies[i, _AXIS + 1] * g,
-                    al2 + bodies[i, _AXIS + 2] * g,
-                )
-            column[i, 9], column[i, 10], column[i, 11], column[i, 12], column[i, 13], column[i, 14] = (
-                al0,
-                al1,
-                al2,
-                a0,
-                a1,
-                a2,
-            )
-            m = bodies[i, _MASS]  # f = I a
-            cx, cy, cz = bodies[i, _COM], bodies[i, _COM + 1], bodies[i, _COM + 2]
-            c0, c1, c2 = _cross(al0, al1, al2, cx, cy, cz)
-            f0, f1, f2 = m * (a0 + c0), m * (a1 + c1), m * (a2 + c2)
-            c0, c1, c2 = _cross(cx, cy, cz, f0, f1, f2)
-            ic = _INERTIA
-            column[i, 15], column[i, 16], column[i, 17] = f0, f1, f2
-            column[i, 18] = (
-                bodies[i, ic] * al0 + bodies[i, ic + 1] * al1 + bodies[i, ic + 2] * al2 + c0
-            )
-            column[i, 19] = (
-                bodies[i, ic + 3] * al0
-                + bodies[i, ic + 4] * al1
-                + bodies[i, ic + 5] * al2
-                + c1
-            )
-            column[i, 20] = (
-                bodies[i, ic + 6] * al0
-                + bodies[i, ic + 7] * al1
-                + bodies[i, ic + 8] * al2
-                + c2
-            )
-        for k in range(nv):
-            vec[_COLUMN, k] = 0.0
-        _backward(tree, column, 15, vec, _COLUMN)
-        for k in range(nv):
-            vec[_MQ + k, j] = vec[_COLUMN, k]
+    for a in range(nv):
+        for b in range(nv):
+            vec[_MQ + a, b] = 0.0
+    for i in range(nb_):  # each body alone: I_origin = I_com + m (|c|² E − c cᵀ)
+        m = bodies[i, _MASS]
+        cx, cy, cz = bodies[i, _COM], bodies[i, _COM + 1], bodies[i, _COM + 2]
+        cc = cx * cx + cy * cy + cz * cz
+        column[i, 0], column[i, 1], column[i, 2], column[i, 3] = m, m * cx, m * cy, m * cz
+        com = (cx, cy, cz)
+        for r in range(3):
+            for c in range(3):
+                shift = m * ((cc if r == c else 0.0) - com[r] * com[c])
+                column[i, 4 + 3 * r + c] = bodies[i, _INERTIA + 3 * r + c] + shift
+    for i in range(nb_ - 1, -1, -1):
+        ux, uy, uz = bodies[i, _AXIS], bodies[i, _AXIS + 1], bodies[i, _AXIS + 2]
+        gi, ki = bodies[i, _SCALE], links[i, 1]
+        # the subtree's momentum for a unit rate of joint i: linear s × h, angular I s
+        f0, f1, f2 = _cross(ux, uy, uz, column[i, 1], column[i, 2], column[i, 3])
+        n0 = column[i, 4] * ux + column[i, 5] * uy + column[i, 6] * uz
+        n1 = column[i, 7] * ux + column[i, 8] * uy + column[i, 9] * uz
+        n2 = column[i, 10] * ux + column[i, 11] * uy + column[i, 12] * uz
+        vec[_MQ + ki, ki] += gi * gi * (ux * n0 + uy * n1 + uz * n2)
+        j = i
+        while links[j, 0] >= 0:  # carry it up the chain of ancestors
+            t0, t1, t2 = bodies[j, _POS], bodies[j, _POS + 1], bodies[j, _POS + 2]
+            pf0 = body[j, 0] * f0 + body[j, 1] * f1 + body[j, 2] * f2
+            pf1 = body[j, 3] * f0 + body[j, 4] * f1 + body[j, 5] * f2
+            pf2 = body[j, 6] * f0 + body[j, 7] * f1 + body[j, 8] * f2
+            c0, c1, c2 = _cross(t0, t1, t2, pf0, pf1, pf2)
+            pn0 = body[j, 0] * n0 + body[j, 1] * n1 + body[j, 2] * n2 + c0
+            pn1 = body[j, 3] * n0 + body[j, 4] * n1 + body[j, 5] * n2 + c1
+            pn2 = body[j, 6] * n0 + body[j, 7] * n1 + body[j, 8] * n2 + c2
+            f0, f1, f2, n0, n1, n2 = pf0, pf1, pf2, pn0, pn1, pn2
+            j = links[j, 0]
+            kj = links[j, 1]
+            entry = gi * bodies[j, _SCALE] * (bodies[j, _AXIS] * n0 + bodies[j, _AXIS + 1] * n1
+                                              + bodies[j, _AXIS + 2] * n2)  # fmt: skip
+            vec[_MQ + ki, kj] += entry
+            vec[_MQ + kj, ki] += entry
+        p = links[i, 0]
+        if p >= 0:  # add the subtree to its parent's, in the parent's frame
+            m = column[i, 0]
+            t0, t1, t2 = bodies[i, _POS], bodies[i, _POS + 1], bodies[i, _POS + 2]
+            h0 = body[i, 0] * column[i, 1] + body[i, 1] * column[i, 2] + body[i, 2] * column[i, 3]
+            h1 = body[i, 3] * column[i, 1] + body[i, 4] * column[i, 2] + body[i, 5] * column[i, 3]
+            h2 = body[i, 6] * column[i, 1] + body[i, 7] * column[i, 2] + body[i, 8] * column[i, 3]
+            column[p, 0] += m
+            column[p, 1] += h0 + m * t0
+            column[p, 2] += h1 + m * t1
+            column[p, 3] += h2 + m * t2
+            t, h = (t0, t1, t2), (h0, h1, h2)
+            tt, th = t0 * t0 + t1 * t1 + t2 * t2, t0 * h0 + t1 * h1 + t2 * h2
+            for r in range(3):
+                for c in range(3):
+                    rotated = 0.0  # (R I Rᵀ)[r, c]
+                    for a in range(3):
+                        ra = body[i, 3 * r + a]
+                        for b in range(3):
+                            rotated += ra * column[i, 4 + 3 * a + b] * body[i, 3 * c + b]
+                    diag = (m * tt + 2.0 * th) if r == c else 0.0
+                    shift = diag - m * t[r] * t[c] - t[r] * h[c] - h[r] * t[c]
+                    column[p, 4 + 3 * r + c] += rotated + shift
 
 
 class Work(NamedTuple):

@@ -190,9 +190,8 @@ def test_rk4_is_within_the_accuracy_bound_of_tight_dop853() -> None:
 def test_compiled_engine_refuses_scipy_integrators() -> None:
     from ddrobot.errors import InputError
 
-    scenario = sc.resolve(sc.load(), {**SHORT, "sim.engine": "compiled", "sim.integrator": "ode:dop853"})
     with pytest.raises(InputError, match="sim.engine"):
-        simulate(scenario)
+        simulate(sc.resolve(sc.load(), {**SHORT, "sim.engine": "compiled", "sim.integrator": "ode:dop853"}))
 
 
 def test_a_batch_of_eight_equals_eight_single_runs() -> None:

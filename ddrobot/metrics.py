@@ -18,6 +18,9 @@ ESTIMATES = ("raw", "filtered", "observed", "synthetic", "notch")
 # Butterworth at 100 Hz, above the 8 Hz loop and 40 Hz observer, below the motor-side resonances
 # (≥ 300 Hz) that encoder noise excites and that no velocity feedback should follow.
 RIGID_BAND_HZ = 100.0
+# velocity_delay_ms searches time shifts within ± this window (s): wider than the 20 Hz corrector
+# filter's group delay (2 ζc / ωc ≈ 11 ms) with room on both sides.
+DELAY_SEARCH_S = 0.04
 
 
 def _rms(x: np.ndarray) -> list[float]:
@@ -51,6 +54,77 @@ def rigid_velocity(t: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     return signal.filtfilt(b, a, velocity, axis=0, padlen=min(3 * max(len(a), len(b)), len(t) - 1))
 
 
+def velocity_delay(t: np.ndarray, estimate: np.ndarray, true: np.ndarray, end_s: float) -> list[float | None]:
+    """Equivalent time shift (s) of each column of ``estimate`` against ``true`` over t ≤ ``end_s``.
+
+    The shift s minimizes Σ (estimate(t) − true(t + s))² (a least-squares fit of a pure time
+    shift; for equal energies the lag maximizing their cross-correlation), searched over whole
+    samples within ± :data:`DELAY_SEARCH_S` and refined between samples by a parabola through the
+    three smallest sums. Negative: the estimate lags (it is a delayed copy); positive: it leads.
+    None where the window is too short or the best shift is at the end of the search range.
+    """
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    k = int(round(DELAY_SEARCH_S / dt)) if dt > 0 else 0
+    a, b = k, min(int(np.searchsorted(t, end_s, side="right")), len(t) - k)
+    out: list[float | None] = []
+    for i in range(estimate.shape[1]):
+        if k < 1 or b - a < 4 * k:
+            out.append(None)
+            continue
+        est, ref = estimate[a:b, i], true[a - k : b + k, i]
+        cross = np.correlate(ref, est, mode="valid")  # Σ est·ref shifted by −k … +k samples
+        energy = np.cumsum(np.concatenate(([0.0], ref**2)))
+        window = energy[b - a :] - energy[: -(b - a)]  # Σ ref² over each shifted window
+        cost = window - 2 * cross  # + Σ est², the same for every shift
+        j = int(np.argmin(cost))
+        if j in (0, len(cost) - 1):
+            out.append(None)
+            continue
+        c0, c1, c2 = cost[j - 1], cost[j], cost[j + 1]
+        curve = c0 - 2 * c1 + c2
+        frac = 0.5 * (c0 - c2) / curve if curve > 0 else 0.0
+        out.append(float((j - k + frac) * dt))
+    return out
+
+
+def disturbance_response(
+    t: np.ndarray, position: np.ndarray, undisturbed: np.ndarray, start_s: float, band: float = SETTLE_BAND_M
+) -> dict[str, Any]:
+    """How far a disturbance pushes the wafer off the path it follows without it, and for how long.
+
+    ``position`` and ``undisturbed`` are the wafer positions (N, 2) (m) of the same run with and
+    without the disturbance (same noise, same reference); from ``start_s`` on, the deviation is
+    their distance. ``recovery_time_s``: from ``start_s`` until the deviation stays within
+    ``band`` (m) to the end of the run (0 if it never leaves it; None if it is outside at the end).
+    """
+    n = min(len(position), len(undisturbed), len(t))
+    dev = np.linalg.norm(np.asarray(position)[:n] - np.asarray(undisturbed)[:n], axis=1)
+    tt = np.asarray(t)[:n]
+    mask = tt >= start_s
+    if not np.any(mask):
+        return {"peak_deviation_m": None, "rms_deviation_m": None, "peak_time_s": None,
+                "recovery_time_s": None, "band_m": band}  # fmt: skip
+    after = dev[mask]
+    back = entry_time(tt, dev, band, start_s)
+    return {
+        "peak_deviation_m": float(np.max(after)),
+        "rms_deviation_m": float(np.sqrt(np.mean(after**2))),
+        "peak_time_s": float(tt[mask][int(np.argmax(after))]),
+        "recovery_time_s": None if back is None else back - float(tt[mask][0]),
+        "band_m": band,
+    }
+
+
+def _reference_acceleration(log: dict[str, np.ndarray]) -> float | None:
+    """Peak acceleration (m/s²) of the wafer reference: second differences of its positions."""
+    if "wafer_ref_x" not in log or len(log["t"]) < 3:
+        return None
+    dt = float(log["t"][1] - log["t"][0])
+    xy = np.column_stack([log["wafer_ref_x"], log["wafer_ref_y"]])
+    acc = (xy[2:] - 2 * xy[1:-1] + xy[:-2]) / dt**2
+    return float(np.max(np.linalg.norm(acc, axis=1)))
+
+
 def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_friction: float) -> dict[str, Any]:
     """Metrics from a run's log (arrays over ticks; per-motor arrays of shape (N, 2)).
 
@@ -59,7 +133,8 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
     log : dict
         ``t``, ``theta_ref``, ``theta_rotor``, ``dtheta_rotor``, ``velocity_<estimate>``, ``tau``,
         ``saturated``, ``twist``, ``wafer_distance`` (m, to the target), ``wafer_error`` (m, to the
-        reference) and ``wafer_acc`` (m/s²), as the simulation loop logs them.
+        reference) and ``wafer_acc`` (m/s²), as the simulation loop logs them; with ``theta_link``
+        the link-side metrics, with ``wafer_ref_x``/``wafer_ref_y`` the reference's acceleration.
     move_end_s : float
         End of the commanded move, s.
     wafer_friction : float
@@ -80,6 +155,16 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
     estimates = [n for n in ESTIMATES if np.all(np.isfinite(log[f"velocity_{n}"]))]
     velocity_error = {n: _rms(log[f"velocity_{n}"] - log["dtheta_rotor"]) for n in estimates}
     velocity_error_rigid = {n: _rms(log[f"velocity_{n}"] - rigid) for n in estimates}
+    delay = {}
+    for n in estimates:
+        shifts = velocity_delay(t, log[f"velocity_{n}"], log["dtheta_rotor"], move_end_s)
+        delay[n] = [None if d is None else 1e3 * d for d in shifts]
+    after_move = distance[t >= move_end_s]
+    extra: dict[str, Any] = {}
+    if "theta_link" in log:
+        link_err = log["theta_ref"] - log["theta_link"]
+        extra["link_tracking_error_rms"] = _rms(link_err)
+        extra["link_tracking_error_peak"] = _peak(link_err)
     return {
         "tracking_error_rms": _rms(err),
         "tracking_error_peak": _peak(err),
@@ -96,6 +181,13 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
         "peak_wafer_acceleration": peak_acc,
         "wafer_acceleration_limit": limit,
         "wafer_slip": bool(peak_acc > limit),
+        "slip_margin_mps2": limit - peak_acc,
+        "slip_margin_ratio": (limit - peak_acc) / limit if limit > 0 else None,
+        "reference_wafer_acceleration_peak": _reference_acceleration(log),
+        "post_move_wafer_distance_rms_m": float(np.sqrt(np.mean(after_move**2))) if len(after_move) else None,
+        "post_move_wafer_distance_peak_m": float(np.max(after_move)) if len(after_move) else None,
+        "velocity_delay_ms": delay,
+        **extra,
         "saturated": bool(np.any(log["saturated"])),
         "saturated_fraction": np.mean(log["saturated"], axis=0).tolist(),
     }

@@ -88,16 +88,6 @@ def second_order(block: Any) -> tuple[float, np.ndarray, np.ndarray]:
     return dt, w, z
 
 
-def solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """matrix⁻¹ rhs; Cramer's rule for 2×2 (exact same arithmetic as the compiled kernels)."""
-    if matrix.shape == (2, 2):
-        (a, b), (c, d) = matrix.tolist()
-        r0, r1 = rhs.tolist()
-        det = a * d - b * c
-        return np.array([(d * r0 - b * r1) / det, (a * r1 - c * r0) / det])
-    return np.linalg.solve(matrix, rhs)
-
-
 def replay(step: Callable[..., Any], state: Any, series: Sequence[ArrayLike]) -> Any:
     """Call ``step(state, *row)`` for each row of the logged ``series`` and stack the outputs.
 

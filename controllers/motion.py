@@ -8,7 +8,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._common import check_param, replay, solve
+from ._common import check_param, replay
 from .discretize import LTIState
 from .dob import DisturbanceObserver
 
@@ -160,7 +160,7 @@ class MotionController:
         saturated = np.zeros(v.shape, dtype=bool) if limit is None else np.abs(tau) > limit
         if saturated.any():
             tau = np.clip(tau, -limit, limit)
-            v = solve(mass, tau - bias)
+            v = np.linalg.solve(mass, tau - bias)
         state.v_prev = v
         return MotionOutput(tau, v, d_hat, saturated)
 

@@ -127,8 +127,8 @@ def test_servo_kernel_equals_servo_controller_step(overrides: dict) -> None:
     np.testing.assert_array_equal(saturated, [r.saturated for r in readable])
     for j, name in enumerate(("raw", "filtered", "observed", "synthetic")):
         logged = np.array([getattr(r.velocity, name) for r in readable])
-        # the same arithmetic; bits differ only through M(θ) (RNEA here, CRBA in Pinocchio) in
-        # the saturated ticks, where v = M⁻¹ (τ − h) feeds the observer
+        # the same arithmetic; bits differ only in the saturated ticks, where v = M⁻¹ (τ − h)
+        # (M from the kernels' tree, the solve by Cramer's rule there, LAPACK here) feeds the observer
         np.testing.assert_allclose(estimates[:, :, j], logged, rtol=0, atol=1e-12, err_msg=name)
     if "raw-saturating" in str(overrides) or overrides.get("controller.feedback") == "raw":
         assert saturated.any()

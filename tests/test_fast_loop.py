@@ -128,7 +128,7 @@ def test_servo_kernel_equals_servo_controller_step(overrides: dict) -> None:
     for j, name in enumerate(("raw", "filtered", "observed", "synthetic")):
         logged = np.array([getattr(r.velocity, name) for r in readable])
         # the same arithmetic; bits differ only in the saturated ticks, where v = M⁻¹ (τ − h)
-        # (M from the kernels' tree, the solve by Cramer's rule there, LAPACK here) feeds the observer
+        # (M from the kernels' tree, Cramer's rule there, LAPACK here) feeds the observer
         np.testing.assert_allclose(estimates[:, :, j], logged, rtol=0, atol=1e-12, err_msg=name)
     if "raw-saturating" in str(overrides) or overrides.get("controller.feedback") == "raw":
         assert saturated.any()

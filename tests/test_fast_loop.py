@@ -217,4 +217,5 @@ def test_a_batch_of_eight_equals_eight_single_runs() -> None:
     heavy = sc.resolve(base, {"plant.payload.mass": 0.5})
     cases = [Case(str(i), {}, s) for i, s in enumerate([*scenarios, heavy])]
     groups = batches(cases, workers=2)
-    assert sum(len(g) for g in groups) == 9 and all(len({arm_key(c.scenario) for c in g}) == 1 for g in groups)
+    assert sum(len(g) for g in groups) == 9
+    assert all(len({arm_key(c.scenario) for c in g}) == 1 for g in groups)

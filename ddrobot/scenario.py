@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import math
 import os
 import tomllib
 from pathlib import Path
@@ -19,6 +20,7 @@ from typing import Any
 import tomli_w
 
 from controllers import FEEDBACK_VARIANTS
+from ddrobot import ranges
 from ddrobot.errors import InputError
 from ddrobot.urdf_io import BUNDLED_URDF
 
@@ -107,7 +109,11 @@ def _check(default: Any, value: Any, key: str) -> Any:
     if isinstance(default, int | float):
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise InputError(f"{key}: {value!r} is not allowed; it must be {_kind(default)}")
-        if isinstance(default, int) and not isinstance(default, bool) and int(value) != value:
+        if (
+            isinstance(default, int)
+            and not isinstance(default, bool)
+            and not (math.isfinite(value) and int(value) == value)
+        ):
             raise InputError(f"{key}: {value!r} is not allowed; it must be a whole number")
         return type(default)(value)
     if isinstance(default, str):
@@ -172,7 +178,8 @@ def resolve(
     overrides: list[str] | dict[str, Any] = (),  # type: ignore[assignment]
     base_dir: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
-    """Defaults ⊕ ``data`` ⊕ overrides, checked: unknown keys and wrong types are InputErrors.
+    """Defaults ⊕ ``data`` ⊕ overrides, checked: unknown keys, wrong types and values outside their
+    ranges (:mod:`ddrobot.ranges`) are InputErrors, raised before anything runs.
 
     ``overrides`` is a list of ``key=value`` strings or a mapping ``{"section.key": value}``.
     A relative ``robot.urdf`` is resolved against ``base_dir``.
@@ -205,6 +212,7 @@ def resolve(
         raise InputError(
             f"controller.feedback: {feedback!r} is not allowed; use one of {', '.join(FEEDBACK_VARIANTS)}"
         )
+    ranges.check(scenario)
     return scenario
 
 

@@ -1,0 +1,349 @@
+"""The allowed range of every scenario key: one check of a resolved scenario before anything runs.
+
+:func:`ddrobot.scenario.resolve` calls :func:`check` last, so a scenario from the command line, a
+sweep case or a notebook is refused with one :class:`~ddrobot.errors.InputError` naming the key,
+the value and what is allowed (``KEY: VALUE is not allowed; ALLOWED``) before a model is built or
+a tick simulated. The blocks (``controllers``, ``Plant``, ``Encoder``, the trajectory classes) keep
+their own checks for Python users; these ranges are the same or tighter, never looser.
+
+Rules beyond the per-key ranges of :data:`RANGES`:
+
+* frequencies that the servo discretizes or samples are below the Nyquist frequency
+  ``controller.rate_hz / 2`` (:data:`BELOW_NYQUIST`);
+* a run lasts 1 to :data:`MAX_TICKS` servo periods, and the computation delay is shorter than the run;
+* the wafer's path (``trajectory`` radii, every step of a sequence) stays inside the arm's
+  workspace, which :func:`arm_reach` reads from ``robot.urdf``, and so does the mid-stroke radius
+  where the flexible modes are set;
+* an encoder with noise has counts, a flexible drive has rotors, a payload with mass has inertia.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ddrobot.errors import InputError
+from ddrobot.kinematics import MID_STROKE_RADIUS
+
+MAX_TICKS = 1_000_000  # servo periods of one run (500 s at 2 kHz; about 1 GB of logs)
+MAX_SUBSTEPS = 1000  # RK4 steps per servo period (2 match ode:dop853 within 1e-8 m)
+MAX_DELAY = 100  # servo periods of computation delay (the analysis's loop matrix grows with it)
+MIN_RTOL = 1e-13  # below it scipy clamps rtol to 100 machine epsilons
+
+
+@dataclass(frozen=True)
+class Range:
+    """An interval of a number (or of each value of a per-motor list), with its unit.
+
+    ``low``/``high`` are None for no bound; ``low_open``/``high_open`` make a bound strict.
+    ``whole``: a whole number. ``note`` is said after the range, e.g. "0 = off".
+    """
+
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = True
+    whole: bool = False
+    note: str = ""
+
+    def contains(self, value: float) -> bool:
+        """True when ``value`` is a finite number inside the range."""
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            return False
+        if self.whole and int(value) != value:
+            return False
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        return self.high is None or (value < self.high if self.high_open else value <= self.high)
+
+    def text(self, each: bool = False, high_note: str = "") -> str:
+        """The range in words, e.g. "> 0 and < 1000 Hz (the Nyquist frequency ...)"."""
+        parts = []
+        if self.low is not None:
+            parts.append(f"{'>' if self.low_open else '≥'} {self.low:g}")
+        if self.high is not None:
+            parts.append(f"{'<' if self.high_open else '≤'} {self.high:g}")
+        bound = " and ".join(parts) if parts else "finite"
+        kind = "a whole number " if self.whole else ""
+        unit = f" {self.unit}" if self.unit else ""
+        notes = "; ".join(n for n in (high_note, self.note) if n)
+        return f"{'each ' if each else ''}{kind}{bound}{unit}" + (f" ({notes})" if notes else "")
+
+
+def _pos(unit: str, note: str = "") -> Range:
+    return Range(unit, low=0.0, low_open=True, note=note)
+
+
+def _nonneg(unit: str, note: str = "") -> Range:
+    return Range(unit, low=0.0, note=note)
+
+
+# Every numeric key of DEFAULTS (ddrobot.scenario) and of the radial/rotational trajectory.
+# Keys in BELOW_NYQUIST get the upper bound controller.rate_hz / 2 on top of these.
+RANGES: dict[str, Range] = {
+    "robot.rotor_inertia": _nonneg("kg m²", "> 0 with plant.flex.enabled"),
+    "plant.mass_scale": _pos("", "factor on the URDF's link masses and inertias"),
+    "plant.payload.mass": _nonneg("kg", "0 = empty end effector"),
+    "plant.payload.inertia": _nonneg("kg m²", "> 0 when plant.payload.mass > 0"),
+    "plant.payload.offset": Range("m", note="along the end effector, either sign"),
+    "plant.flex.frequency_hz": _pos("Hz"),
+    "plant.flex.damping": Range("", low=0.0, high=1.0, note="damping ratio; 0 = undamped"),
+    "plant.flex.stiffness": _pos("N m/rad", "[] = derived from frequency_hz"),
+    "plant.friction.coulomb": _nonneg("N m", "0 = off"),
+    "plant.friction.viscous": _nonneg("N m s/rad", "0 = off"),
+    "plant.friction.smoothing": _pos("rad/s"),
+    "plant.ripple.amplitude": _nonneg("N m", "0 = off"),
+    "plant.ripple.cycles_per_rev": _pos("per motor revolution"),
+    "plant.disturbance.load_torque": Range("N m", note="either sign; 0 = off"),
+    "plant.disturbance.start_s": _nonneg("s"),
+    "plant.disturbance.sine_amplitude": Range("N m", note="either sign; 0 = off"),
+    "plant.disturbance.sine_frequency_hz": _nonneg("Hz"),
+    "plant.torque_limit": _pos("N m"),
+    "plant.current_loop_lag_s": _nonneg("s", "0 = ideal current loop"),
+    "plant.wafer_friction": _nonneg("", "μ between wafer and end effector"),
+    "sensor.counts_per_rev": Range("", low=0.0, whole=True, note="0 = ideal, unquantized encoder"),
+    "sensor.noise_counts": _nonneg("counts", "0 = no noise"),
+    "sensor.seed": Range("", low=0.0, whole=True),
+    "controller.rate_hz": _pos("Hz"),
+    "controller.delay_samples": Range(
+        "servo periods", low=0.0, high=MAX_DELAY, high_open=False, whole=True, note="0 = none"
+    ),  # fmt: skip
+    "controller.model.payload_mass": _nonneg("kg", "0 = the controller knows of no payload"),
+    "controller.model.payload_inertia": _nonneg("kg m²", "> 0 when controller.model.payload_mass > 0"),
+    "controller.model.mass_scale": _pos("", "factor on the URDF's link masses and inertias"),
+    "controller.pd.bandwidth_hz": _pos("Hz"),
+    "controller.pd.damping": _pos("", "damping ratio"),
+    "controller.dob.bandwidth_hz": _nonneg("Hz", "0 = off"),
+    "controller.observer.bandwidth_hz": _pos("Hz"),
+    "controller.observer.damping": _pos("", "damping ratio"),
+    "controller.filter.cutoff_hz": _pos("Hz"),
+    "controller.filter.damping": _pos("", "damping ratio"),
+    "controller.notch.center_hz": _pos("Hz"),
+    "controller.notch.width_hz": _pos("Hz", "-3 dB width"),
+    "trajectory.duration_s": _pos("s"),
+    "trajectory.settle_s": _nonneg("s", "0 = end at the end of the move"),
+    "trajectory.direction": Range("rad"),
+    "trajectory.direction_start": Range("rad"),
+    "trajectory.direction_end": Range("rad"),
+    "trajectory.v_max": _pos("m/s or rad/s"),
+    "trajectory.a_max": _pos("m/s² or rad/s²"),
+    "trajectory.j_max": _pos("m/s³ or rad/s³"),
+    "sim.substeps": Range("", low=1.0, high=MAX_SUBSTEPS, high_open=False, whole=True),
+    "sim.rtol": Range("", low=MIN_RTOL, high=1.0, note="scipy's integrators"),
+    "sim.atol": Range("", low=0.0, high=1.0, low_open=True, note="scipy's integrators"),
+    "sim.max_velocity": _pos("rad/s"),
+    "sim.max_twist": _pos("rad"),
+}
+# Radii are checked against the workspace of the arm (see check_workspace), not a fixed range.
+RADII = ("trajectory.r_start", "trajectory.r_end", "trajectory.radius")
+# Frequencies the servo discretizes (bilinear transform) or samples: below rate_hz / 2.
+BELOW_NYQUIST = (
+    "controller.pd.bandwidth_hz",
+    "controller.dob.bandwidth_hz",
+    "controller.observer.bandwidth_hz",
+    "controller.filter.cutoff_hz",
+    "controller.notch.center_hz",
+    "plant.disturbance.sine_frequency_hz",
+)
+
+
+def _lookup(scenario: dict[str, Any], key: str) -> tuple[bool, Any]:
+    node: Any = scenario
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False, None
+        node = node[part]
+    return True, node
+
+
+def allowed(key: str, scenario: dict[str, Any]) -> Range:
+    """The range of ``key`` in ``scenario`` (with the Nyquist bound of its servo rate)."""
+    rng = RANGES[key]
+    if key in BELOW_NYQUIST:
+        rate = scenario["controller"]["rate_hz"]
+        return Range(rng.unit, rng.low, 0.5 * rate, rng.low_open, True, rng.whole, rng.note)
+    return rng
+
+
+def _nyquist_note(key: str, scenario: dict[str, Any]) -> str:
+    if key not in BELOW_NYQUIST:
+        return ""
+    rate = scenario["controller"]["rate_hz"]
+    return f"the Nyquist frequency of controller.rate_hz = {rate:g} Hz"
+
+
+def check_value(key: str, value: Any, scenario: dict[str, Any]) -> None:
+    """InputError unless ``value`` (a number or a per-motor list) is inside the range of ``key``."""
+    rng = allowed(key, scenario)
+    values = value if isinstance(value, list) else [value]
+    if not all(rng.contains(v) for v in values):
+        text = rng.text(each=isinstance(value, list), high_note=_nyquist_note(key, scenario))
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            text = f"finite and {text}"
+        raise InputError(f"{key}: {value!r} is not allowed; {text}")
+
+
+def check(scenario: dict[str, Any]) -> None:
+    """Raise InputError for the first key of a resolved scenario outside its range (module docstring).
+
+    Types and unknown keys were checked by :func:`ddrobot.scenario.resolve` before; this checks
+    values, in the order of the scenario file.
+    """
+    check_value("controller.rate_hz", scenario["controller"]["rate_hz"], scenario)
+    reach = arm_reach(scenario["robot"]["urdf"])
+    for key in RANGES:
+        if key.startswith("trajectory."):
+            continue  # the trajectory builder checks its own keys (they depend on its kind)
+        present, value = _lookup(scenario, key)
+        if present:
+            check_value(key, value, scenario)
+    _check_dependent(scenario)
+    move = _check_trajectory(scenario, reach)
+    _check_run(scenario, move)
+    _check_sim(scenario)
+
+
+def _check_dependent(s: dict[str, Any]) -> None:
+    """Rules that tie two keys together."""
+    p, sensor = s["plant"], s["sensor"]
+    if p["flex"]["enabled"] and not all(j > 0 for j in s["robot"]["rotor_inertia"]):
+        raise InputError(
+            f"robot.rotor_inertia: {s['robot']['rotor_inertia']!r} is not allowed; each > 0 kg m² "
+            "with plant.flex.enabled (a flexible drive needs rotors)"
+        )
+    stiffness, motors = p["flex"]["stiffness"], len(s["robot"]["rotor_inertia"])
+    if stiffness and len(stiffness) != motors:
+        raise InputError(
+            f"plant.flex.stiffness: {stiffness!r} is not allowed; [] or {motors} values (one per motor)"
+        )
+    for mass_key, inertia_key in (
+        ("plant.payload.mass", "plant.payload.inertia"),
+        ("controller.model.payload_mass", "controller.model.payload_inertia"),
+    ):
+        mass, inertia = _lookup(s, mass_key)[1], _lookup(s, inertia_key)[1]
+        if mass > 0 and not inertia > 0:
+            raise InputError(
+                f"{inertia_key}: {inertia!r} is not allowed; > 0 kg m² when {mass_key} = {mass:g} kg "
+                "(a payload with mass has inertia)"
+            )
+    if sensor["noise_counts"] > 0 and sensor["counts_per_rev"] == 0:
+        raise InputError(
+            f"sensor.noise_counts: {sensor['noise_counts']!r} is not allowed; 0 when "
+            "sensor.counts_per_rev = 0 (the noise is in counts; an ideal encoder has none)"
+        )
+
+
+def _check_trajectory(s: dict[str, Any], reach: tuple[float, float]) -> Any:
+    """The move of ``trajectory`` (built, so its own checks run), its radii inside the workspace."""
+    from ddrobot.trajectory import build_move
+
+    traj = s["trajectory"]
+    settle = traj.get("settle_s", 0.0)
+    check_value("trajectory.settle_s", settle, s)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")  # extreme s-curve limits overflow; the run-length check says so
+        move = build_move(traj)
+    lo, hi = reach
+    for key, r in _radii(move):
+        if not lo < r < hi:
+            raise InputError(
+                f"{key}: r = {r:g} m is not allowed; it is outside the workspace, {lo:.4g} < r < {hi:.4g} m "
+                "for the arm of robot.urdf"
+            )
+    return move
+
+
+def _radii(move: Any) -> list[tuple[str, float]]:
+    """(key, radius) of every pose the wafer's path passes through at the end of a step."""
+    kind = move.kind
+    if kind == "radial":
+        return [("trajectory.r_start", move.r_start), ("trajectory.r_end", move.r_end)]
+    if kind == "rotational":
+        return [("trajectory.radius", move.start.radius)]
+    out = [("trajectory.r_start", move.start.radius)]
+    for i, step in enumerate(move.moves):
+        name = {"radial": "r_end", "rotational": "radius"}.get(step.kind)
+        if name is not None:
+            out.append((f"trajectory.sequence[{i}].{name}", step.end.radius))
+    return out
+
+
+def _check_run(s: dict[str, Any], move: Any) -> None:
+    """1 to MAX_TICKS servo periods; a computation delay shorter than the run."""
+    rate = s["controller"]["rate_hz"]
+    settle = s["trajectory"].get("settle_s", 0.0)
+    total = move.duration + settle
+    periods = total * rate
+    if not (0.5 <= periods <= MAX_TICKS - 1):  # NaN fails too
+        raise InputError(
+            f"trajectory: a run of {total:.6g} s (the move's {move.duration:.6g} s + settle_s "
+            f"{settle:g} s) is not allowed; it must last 1 to {MAX_TICKS:,} servo periods "
+            f"({1 / rate:.3g} to {(MAX_TICKS - 1) / rate:.6g} s at controller.rate_hz = {rate:g} Hz)"
+        )
+    ticks = int(round(periods)) + 1
+    delay = s["controller"]["delay_samples"]
+    if delay >= ticks:
+        raise InputError(
+            f"controller.delay_samples: {delay!r} is not allowed; fewer than the run's {ticks} servo periods"
+        )
+
+
+def _check_sim(s: dict[str, Any]) -> None:
+    from ddrobot.integrate import INTEGRATORS
+
+    sim = s["sim"]
+    if sim["integrator"] not in INTEGRATORS:
+        raise InputError(
+            f"sim.integrator: {sim['integrator']!r} is not allowed; use one of {', '.join(INTEGRATORS)}"
+        )
+    engines = ("auto", "compiled", "python")  # ddrobot.simulation.ENGINES
+    if sim["engine"] not in engines:
+        raise InputError(f"sim.engine: {sim['engine']!r} is not allowed; use one of {', '.join(engines)}")
+    if sim["engine"] == "compiled" and sim["integrator"] != "rk4":
+        raise InputError(
+            f"sim.engine: 'compiled' is not allowed with sim.integrator = {sim['integrator']!r}; "
+            "it runs 'rk4' (scipy's integrators run on the 'python' engine)"
+        )
+
+
+def arm_reach(urdf: str) -> tuple[float, float]:
+    """The workspace r_min < r < r_max (m) of the radial arm in the URDF file ``urdf``.
+
+    InputError if the file is missing, not a valid URDF, not the belt-driven two-motor radial arm
+    the scenario's moves need, or its workspace misses the mid-stroke radius (0.45 m).
+    """
+    p = Path(urdf)
+    try:
+        stat = p.stat()
+    except OSError:
+        raise InputError(f"robot.urdf: file {urdf!r} does not exist") from None
+    if not p.is_file():
+        raise InputError(f"robot.urdf: {urdf!r} is not allowed; it is not a file")
+    return _reach(os.fspath(p), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _reach(path: str, mtime_ns: int, size: int) -> tuple[float, float]:
+    from ddrobot.model import RobotModel
+
+    model = RobotModel.from_urdf(path)
+    if not model.is_radial_arm:
+        raise InputError(
+            f"robot.urdf: {path!r} is not allowed; the scenario's moves need the belt-driven "
+            f"two-motor radial arm (two revolute motors and a mimic joint), this robot has {model.nq} joints"
+        )
+    lo, hi = model.arm.reach
+    if not lo < MID_STROKE_RADIUS < hi:
+        raise InputError(
+            f"robot.urdf: {path!r} is not allowed; its workspace {lo:.4g} < r < {hi:.4g} m must include "
+            f"the mid-stroke r = {MID_STROKE_RADIUS} m where the flexible modes are set"
+        )
+    return float(lo), float(hi)

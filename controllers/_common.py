@@ -73,14 +73,26 @@ def per_channel(owner: str, **params: np.ndarray) -> list[np.ndarray]:
     return [np.array(a, dtype=float) for a in arrays]
 
 
+def check_nyquist(owner: str, name: str, value: np.ndarray, dt: float) -> None:
+    """ValueError unless the checked frequency ``value`` (rad/s) is below the Nyquist frequency pi / dt."""
+    nyquist = np.pi / dt
+    if not np.all(value < nyquist):
+        raise ValueError(
+            f"{owner}: {name} must be below the Nyquist frequency pi / dt = {nyquist:.6g} rad/s, "
+            f"got {value.tolist()!r}"
+        )
+
+
 def second_order(block: Any) -> tuple[float, np.ndarray, np.ndarray]:
-    """Check a second-order block's ``dt``, ``omega`` (rad/s) and ``zeta``; store the checked values.
+    """Check a second-order block's ``dt``, ``omega`` (rad/s, below the Nyquist frequency) and
+    ``zeta``; store the checked values.
 
     Returns dt and the per-channel (m,) natural frequency and damping ratio.
     """
     owner = type(block).__name__
     dt = check_period(owner, block.dt)
     omega = check_param(owner, "omega", block.omega, "rad/s")
+    check_nyquist(owner, "omega", omega, dt)
     zeta = check_param(owner, "zeta", block.zeta, "(dimensionless)")
     for name, value in (("dt", dt), ("omega", omega), ("zeta", zeta)):
         object.__setattr__(block, name, value)

@@ -91,6 +91,11 @@ class DiscreteSystem:
             shapes = ", ".join(f"{k}: {a.shape}" for k, a in zip("ABCD", mats, strict=True))
             raise ValueError(f"DiscreteSystem: inconsistent matrix shapes ({shapes})")
         stacked = np.concatenate((np.concatenate((Ad, Bd), axis=2), np.concatenate((Cd, Dd), axis=2)), axis=1)
+        if not np.all(np.isfinite(stacked)):
+            raise ValueError(
+                "DiscreteSystem: the coefficients are not all finite (parameters too large or too small "
+                "for the sampling period?)"
+            )
         values = {"Ad": Ad, "Bd": Bd, "Cd": Cd, "Dd": Dd, "_S": stacked}
         for key, value in values.items():
             object.__setattr__(self, key, _frozen(value))

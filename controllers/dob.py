@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._common import check_param, check_period
+from ._common import check_nyquist, check_param, check_period
 from .discretize import DiscreteSystem, LTIState, bilinear
 
 
@@ -27,7 +27,8 @@ class DisturbanceObserver:
     Parameters
     ----------
     bandwidth : float or array_like of shape (n,)
-        Q-filter bandwidth wq (rad/s), >= 0; 0 disables the observer (d_hat is exactly 0).
+        Q-filter bandwidth wq (rad/s), >= 0 and below the Nyquist frequency pi / dt; 0 disables the
+        observer (d_hat is exactly 0).
     dt : float
         Sampling period (s).
     """
@@ -40,6 +41,7 @@ class DisturbanceObserver:
         owner = type(self).__name__
         dt = check_period(owner, self.dt)
         bandwidth = check_param(owner, "bandwidth", self.bandwidth, "rad/s", allow_zero=True)
+        check_nyquist(owner, "bandwidth", bandwidth, dt)
         wq = np.atleast_1d(bandwidth)[:, None, None]
         one = np.ones_like(wq)
         A, C = -wq, -wq

@@ -48,7 +48,7 @@ class LowPassFilter(_SignalFilter):
     Parameters
     ----------
     omega : float or array_like of shape (n,)
-        Cut-off (natural) frequency wc (rad/s), > 0.
+        Cut-off (natural) frequency wc (rad/s), > 0 and below the Nyquist frequency pi / dt.
     zeta : float or array_like of shape (n,)
         Damping ratio zc of the poles, > 0.
     dt : float

@@ -35,7 +35,7 @@ class StateObserver:
     Parameters
     ----------
     omega : float or array_like of shape (n,)
-        Observer natural frequency wo (rad/s), > 0.
+        Observer natural frequency wo (rad/s), > 0 and below the Nyquist frequency pi / dt.
     zeta : float or array_like of shape (n,)
         Observer damping ratio zo, > 0.
     dt : float

@@ -277,3 +277,39 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     _pole_figure(poles, folder / "poles.png")
     write_json(folder / "analysis.json", summary)
     return summary
+
+
+def write_estimator_figure(resp: dict[str, Any], path: Path) -> None:
+    """The Bode plot of :func:`estimator_response` (model error) as a PNG (the analyze figure)."""
+    _bode_figure(resp, path)
+
+
+def estimator_error_summary(resp: dict[str, Any], cutoff_hz: float) -> dict[str, Any]:
+    """Where each estimate departs from the true velocity under the model error, per motor.
+
+    From :func:`estimator_response`: the largest gain (dB) and the largest phase lead (deg) of
+    estimate / true and the frequencies where they occur (over the response's frequencies), and at
+    1 Hz, ``cutoff_hz`` / 4, ``cutoff_hz`` (the corrector filter's ωc / 2π) and 2 × ``cutoff_hz``
+    the gain, the phase and the relative error |estimate / true − 1|: an error that grows with
+    frequency is high-pass.
+    """
+    f = np.asarray(resp["frequency_hz"])
+    marks = {"1": 1.0, "cutoff/4": cutoff_hz / 4, "cutoff": cutoff_hz, "2 cutoff": 2 * cutoff_hz}
+    at = {label: int(np.argmin(np.abs(f - hz))) for label, hz in marks.items()}
+    out: dict[str, Any] = {"cutoff_hz": cutoff_hz, "model_ratio": np.asarray(resp["model_ratio"]).tolist(),
+                           "marks_hz": {k: float(f[i]) for k, i in at.items()}, "estimates": {}}  # fmt: skip
+    for name, h in resp["model_error"].items():
+        per_motor = []
+        for hm in h:
+            gain = 20 * np.log10(np.abs(hm))
+            phase = np.degrees(np.unwrap(np.angle(hm)))
+            kg, kp = int(np.argmax(gain)), int(np.argmax(phase))
+            per_motor.append({
+                "peak_gain_db": float(gain[kg]), "peak_gain_hz": float(f[kg]),
+                "peak_lead_deg": float(phase[kp]), "peak_lead_hz": float(f[kp]),
+                "gain_db": {k: float(gain[i]) for k, i in at.items()},
+                "phase_deg": {k: float(phase[i]) for k, i in at.items()},
+                "relative_error": {k: float(np.abs(hm[i] - 1)) for k, i in at.items()},
+            })  # fmt: skip
+        out["estimates"][name] = per_motor
+    return out

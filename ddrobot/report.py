@@ -1,16 +1,23 @@
-"""report.html of ``ddrobot reproduce``: one self-contained page computed from metrics.json."""
+"""report.html of ``ddrobot reproduce``: one self-contained page computed from metrics.json.
+
+Every number in the text comes from metrics.json or the runs' scenario; the claims are
+re-evaluated here by :func:`ddrobot.claims.evaluate_claims`, the function the job itself uses.
+"""
 
 from __future__ import annotations
 
 import base64
 import html
 import json
+import math
+import re
 from pathlib import Path
 from typing import Any
 
 from ddrobot.atomic import atomic_write_text
-from ddrobot.metrics import ESTIMATES
-from ddrobot.reproduce import evaluate_claims
+from ddrobot.claims import PLACE_KEYS, PLACE_LABELS, PLACES, THRESHOLDS, evaluate_claims, headline
+from ddrobot.kinematics import MID_STROKE_RADIUS
+from ddrobot.metrics import ESTIMATES, RIGID_BAND_HZ
 from ddrobot.results import read_scenario
 
 CSS = """
@@ -19,6 +26,7 @@ table{border-collapse:collapse;margin:1em 0;font-size:13px;display:block;overflo
 td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
 th{background:#f3f3f3}td.l,th.l{text-align:left}
 .ok{color:#0a0;font-weight:bold}.fail{color:#c00;font-weight:bold}
+.headline{border-left:4px solid #c60;background:#fff8f0;padding:0.5em 1em}
 img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}
 code{background:#f3f3f3;padding:1px 4px}
 """
@@ -38,31 +46,75 @@ def _verdict(holds: bool) -> str:
     return '<span class="ok">holds</span>' if holds else '<span class="fail">fails</span>'
 
 
-def _table(header: list[str], rows: list[list[str]]) -> str:
-    head = "".join(f'<th class="{"l" if i == 0 else ""}">{h}</th>' for i, h in enumerate(header))
+def _stable(stable: bool) -> str:
+    return '<span class="ok">stable</span>' if stable else '<span class="fail">unstable</span>'
+
+
+def _table(header: list[str], rows: list[list[str]], left: tuple[int, ...] = (0,)) -> str:
+    head = "".join(f'<th class="{"l" if i in left else ""}">{h}</th>' for i, h in enumerate(header))
     body = "".join(
-        "<tr>" + "".join(f'<td class="{"l" if i == 0 else ""}">{c}</td>' for i, c in enumerate(r)) + "</tr>"
+        "<tr>"
+        + "".join(f'<td class="{"l" if i in left else ""}">{c}</td>' for i, c in enumerate(r))
+        + "</tr>"
         for r in rows
     )
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def _claim_lines(claims: dict[str, Any], loops: dict[str, Any]) -> str:
-    ti, sv = claims["tracking_improvement"], claims["synthetic_vs_best_other"]
-    svr = claims["synthetic_vs_best_other_rigid"]
-    items = [
-        f"RMS tracking improvement, conventional / model correction: {_fmt(ti['rms'])} "
-        f"(motor 1, 2; threshold ≥ {ti['rms_threshold']:g}): {_verdict(ti['holds'])}",
-        f"Peak tracking improvement: {_fmt(ti['peak'])} (threshold ≥ {ti['peak_threshold']:g}): "
-        f"{_verdict(ti['peak_holds'])}",
+def _hz(values: list[float]) -> str:
+    return " and ".join(f"{v:.0f} Hz" for v in values) if values else "none"
+
+
+def _place_line(claim: dict[str, Any]) -> str:
+    place = claim["place"]
+    return (
+        f"Tracking improvement {PLACE_LABELS[place]} ({html.escape(claim['measured'])}), conventional / "
+        f"model correction: RMS {_fmt(claim['rms'])} (threshold ≥ {claim['rms_threshold']:g}): "
+        f"{_verdict(claim['holds'])}; peak {_fmt(claim['peak'])} (threshold ≥ {claim['peak_threshold']:g}): "
+        f"{_verdict(claim['peak_holds'])}"
+    )
+
+
+def _stability_line(stab: dict[str, Any], run_s: float) -> str:
+    text = (
+        f"Conventional loop stable: {_verdict(stab['holds'])}. Simulated: "
+        + ("does not diverge" if stab["simulated_stable"] else "diverges")
+        + f" in {run_s:g} s"
+    )
+    if stab.get("linear_stable") is None:
+        return text
+    mode = stab.get("least_damped")
+    where = (
+        ""
+        if mode is None
+        else f"; least-damped mode {mode['frequency_hz']:.1f} Hz, ζ = {mode['damping']:.4f}"
+    )
+    radius = stab["spectral_radius"]
+    text += f". Linearized at mid-stroke: {_stable(stab['linear_stable'])} (max |z| = {radius:.5f}{where})"
+    if not stab["linear_stable"] and stab["simulated_stable"] and mode is not None:
+        rate = -mode["damping"] * 2 * math.pi * mode["frequency_hz"]  # 1/s, σ = −ζ ωn
+        growth = math.exp(rate * run_s)
+        text += (
+            f": its amplitude grows as e^({rate:.2g} t), ×{growth:.2f} over the {run_s:g} s run, too slowly "
+            "to stand out from the move's own transients (see Linear stability)"
+        )
+    return text
+
+
+def _claim_lines(claims: dict[str, Any], variants: dict[str, Any]) -> str:
+    mc = variants["model-correction"]
+    sv, svr = claims["synthetic_vs_best_other"], claims["synthetic_vs_best_other_rigid"]
+    free = mc.get("natural_frequencies_hz", {}).get("free", [])
+    items = [_place_line(claims[k]) for k in PLACE_KEYS.values() if k in claims]
+    items += [
         f"Synthetic velocity error / min(filtered, observed): {_fmt(sv['value'])} "
         f"(threshold &lt; {sv['threshold']:g}): {_verdict(sv['holds'])}",
-        f"The same against the rigid-body velocity ({svr['reference']}): {_fmt(svr['value'])}: "
-        f"{_verdict(svr['holds'])}. The difference between the two is the rotor's vibration at its "
-        "motor-side resonances (300–450 Hz), excited by encoder noise through the loop: every band-limited "
-        "estimator misses it, by design, and it sets a floor under all of their errors.",
-        f"Conventional loop stable (does not diverge in the run): "
-        f"{_verdict(claims['conventional_stable']['holds'])}" + _linear_note(loops.get("conventional")),
+        f"The same against the rigid-body velocity (rotor velocity low-passed at {RIGID_BAND_HZ:g} Hz, zero "
+        f"phase): {_fmt(svr['value'])}: {_verdict(svr['holds'])}. The difference between the two is the "
+        f"rotor's vibration at its motor-side resonances ({_hz(free)} at mid-stroke), excited by encoder "
+        "noise through the loop: every band-limited estimator misses it, by design, and it sets a floor "
+        "under all of their errors.",
+        _stability_line(claims["conventional_stable"], variants["conventional"]["sim_time_s"]),
     ]
     if "raw_vibrates" in claims:
         rv = claims["raw_vibrates"]
@@ -75,33 +127,53 @@ def _claim_lines(claims: dict[str, Any], loops: dict[str, Any]) -> str:
             f"Raw-velocity feedback vibrates or diverges ({what}; threshold ≥ {rv['threshold']:g}×): "
             f"{_verdict(rv['holds'])}"
         )
+    if "vibration_suppression" in claims:
+        vs = claims["vibration_suppression"]
+        st = vs["settling_time_s"]
+        items.append(
+            "Less residual vibration than conventional after the move (wafer distance to the target, "
+            f"RMS after the move): conventional / model correction {_fmt(vs['post_move_rms_ratio'])} (peak "
+            f"{_fmt(vs['post_move_peak_ratio'])}; threshold &gt; {vs['threshold']:g}, assumed: the paper "
+            "gives "
+            f"no number), and settling into 0.1 mm no later ({_fmt(st['model-correction'], 1e3)} ms vs "
+            f"{_fmt(st['conventional'], 1e3)} ms after the move): {_verdict(vs['holds'])}"
+        )
+    if "load_disturbance" in claims:
+        ld = claims["load_disturbance"]
+        ratios = ", ".join(f"{html.escape(k)} {_fmt(v)}" for k, v in ld["peak_deviation_ratio"].items())
+        items.append(
+            "Load-torque disturbance rejected no worse than by the conventional loop (peak wafer deviation, "
+            f"conventional / model correction: {ratios}; threshold ≥ {ld['threshold']:g}, assumed): "
+            f"{_verdict(ld['holds'])}"
+        )
+    if "no_slip" in claims:
+        ns = claims["no_slip"]
+        margins = ", ".join(
+            f"{k} {_fmt(v, digits=2)} m/s² ({_fmt(100 * ns['margin_ratio'][k], digits=2)} %)"
+            for k, v in ns["margin_mps2"].items()
+        )
+        items.append(
+            f"The wafer does not slip (peak acceleration below μg = {ns['limit_mps2']:.3f} m/s²; margin "
+            f"μg − peak: {margins}): {_verdict(ns['holds'])}"
+        )
     return "<ul>" + "".join(f"<li>{i}</li>" for i in items) + "</ul>"
-
-
-def _linear_note(loop: dict[str, Any] | None) -> str:
-    if loop is None or loop["stable"] or not loop["least_damped"]:
-        return ""
-    mode = loop["least_damped"][0]
-    return (
-        f". Linearized, though, it is unstable: a {mode['frequency_hz']:.1f} Hz mode with damping "
-        f"{mode['damping']:.3f} grows too slowly to show in 1.5 s (see Linear stability)"
-    )
 
 
 def _variant_table(variants: dict[str, dict[str, Any]]) -> str:
     rows = [
         [
             name, _fmt(m["tracking_error_rms"], 1e3), _fmt(m["tracking_error_peak"], 1e3),
+            _fmt(m.get("link_tracking_error_rms"), 1e3), _fmt(m.get("wafer_error_rms_m"), 1e3),
             _fmt(m["wafer_error_peak_m"], 1e3), _fmt(m["settling_time_s"], 1e3),
             _fmt(m["move_and_settle_time_s"]), _fmt(m["peak_twist_rad"], 1e3), _fmt(m["rms_torque"]),
-            _fmt(m["peak_wafer_acceleration"]), _fmt(m["diverged"]),
+            _fmt(m["peak_wafer_acceleration"], digits=4), _fmt(m["diverged"]),
         ]
         for name, m in variants.items()
     ]  # fmt: skip
     return _table(
-        ["variant", "tracking RMS [mrad]", "tracking peak [mrad]", "wafer peak error [mm]",
-         "settling (0.1 mm) [ms]", "move+settle (50 µm) [s]", "peak twist [mrad]", "RMS torque [N m]",
-         "peak wafer acc. [m/s²]", "diverged"],
+        ["variant", "rotor tracking RMS [mrad]", "rotor tracking peak [mrad]", "link tracking RMS [mrad]",
+         "wafer error RMS [mm]", "wafer error peak [mm]", "settling (0.1 mm) [ms]", "move+settle (50 µm) [s]",
+         "peak twist [mrad]", "RMS torque [N m]", "peak wafer acc. [m/s²]", "diverged"],
         rows,
     )  # fmt: skip
 
@@ -118,87 +190,300 @@ def _velocity_table(variants: dict[str, dict[str, Any]]) -> str:
     return _table(["run (reference)", *ESTIMATES], rows)
 
 
-def _stability_table(loops: dict[str, dict[str, Any]]) -> str:
+def _delay_table(variants: dict[str, dict[str, Any]]) -> str:
+    rows = []
+    for name, m in variants.items():
+        d = m.get("velocity_delay_ms")
+        if d is None:
+            continue
+        rows.append([name, *(_fmt(d.get(e), digits=2) for e in ESTIMATES)])
+    return _table(["run", *ESTIMATES], rows) if rows else ""
+
+
+def _stability_table(loops: dict[str, dict[str, Any]], variants: dict[str, dict[str, Any]]) -> str:
     rows = []
     for name, loop in loops.items():
         worst = loop["least_damped"][0] if loop["least_damped"] else None
+        m = variants.get(name, {})
+        sim = "—" if not m else ("diverged" if m["diverged"] else f"bounded over {m['sim_time_s']:g} s")
         rows.append([
-            name, _verdict(loop["stable"]).replace("holds", "stable").replace("fails", "unstable"),
-            f"{loop['spectral_radius']:.5f}",
-            "—" if worst is None else f"{worst['frequency_hz']:.1f} Hz, ζ = {worst['damping']:.3f}",
+            name, _stable(loop["stable"]), f"{loop['spectral_radius']:.5f}",
+            "—" if worst is None else f"{worst['frequency_hz']:.1f} Hz, ζ = {worst['damping']:.4f}",
+            sim, _fmt(m.get("tracking_error_rms"), 1e3),
         ])  # fmt: skip
-    return _table(["feedback", "linear loop", "max |z|", "least-damped pole"], rows)
+    return _table(
+        [
+            "feedback",
+            "linear loop",
+            "max |z|",
+            "least-damped pole",
+            "simulated run",
+            "rotor tracking RMS [mrad]",
+        ],
+        rows,
+    )
 
 
 def _robustness_table(rows: list[dict[str, Any]]) -> str:
     out = []
     for row in rows:
         c = evaluate_claims(row["conventional"], row["model-correction"])
+        cells = [html.escape(row["name"])]
+        for key in PLACE_KEYS.values():
+            claim = c.get(key)
+            cells += ["—", "—"] if claim is None else [_fmt(claim["rms"]), _verdict(claim["holds"])]
         ti, sv = c["tracking_improvement"], c["synthetic_vs_best_other"]
-        out.append([
-            html.escape(row["name"]), _fmt(ti["rms"]), _verdict(ti["holds"]), _fmt(ti["peak"]),
-            _verdict(ti["peak_holds"]), _fmt(sv["value"]), _verdict(sv["holds"]),
-            _fmt(row["conventional"]["diverged"]),
-        ])  # fmt: skip
-    return _table(
-        [
-            "case",
-            "RMS improvement",
-            "≥ 10",
-            "peak improvement",
-            "≥ 5",
-            "synthetic ratio",
-            "< 0.75",
-            "conventional diverged",
-        ],
-        out,
-    )
+        cells += [_fmt(ti["peak"]), _verdict(ti["peak_holds"]), _fmt(sv["value"]), _verdict(sv["holds"]),
+                  _fmt(row["conventional"]["diverged"])]  # fmt: skip
+        out.append(cells)
+    rms, peak, syn = THRESHOLDS["tracking_rms"], THRESHOLDS["tracking_peak"], THRESHOLDS["synthetic_ratio"]
+    header = ["case"]
+    for place in PLACE_KEYS:
+        header += [f"RMS improvement {place}", f"≥ {rms:g}"]
+    header += [
+        "rotor peak improvement",
+        f"≥ {peak:g}",
+        "synthetic ratio",
+        f"&lt; {syn:g}",
+        "conventional diverged",
+    ]
+    return _table(header, out)
+
+
+def _edges(keys: list[str]) -> str:
+    return ", ".join(k.split(".")[-2] for k in keys) or "no"
+
+
+def _grid_point(best: dict[str, float]) -> str:
+    return ", ".join(f"{k.split('.')[-2]} {v:g} Hz" for k, v in best.items())
 
 
 def _fair_section(fair: dict[str, Any] | None) -> str:
     if fair is None:
         return "<p>Not run (quick mode).</p>"
-    grid = "; ".join(f"<code>{k}</code> ∈ {v}" for k, v in fair["grid"].items())
-    rows = []
-    for variant in ("conventional", "notch"):
-        f = fair[variant]
-        best = (
-            "none admissible"
-            if f["best"] is None
-            else ", ".join(f"{k.split('.')[-2]} {v:g} Hz" for k, v in f["best"].items())
-        )
-        edge = ", ".join(k.split(".")[-2] for k in f.get("best_on_grid_edge", [])) or "no"
-        rows.append(
-            [
-                variant,
-                best,
-                edge,
-                _fmt(f.get("tracking_error_rms"), 1e3),
-                _fmt(f["ratio"]),
-                str(f["admissible"]),
-            ]
-        )
+    grids = fair.get("grids", {"conventional": fair["grid"], "notch": fair["grid"]})
+    grid_text = "; ".join(
+        f"{v}: " + ", ".join(f"<code>{k}</code> ∈ {vals}" for k, vals in g.items()) for v, g in grids.items()
+    )
+    rows, wafer_rows = [], []
+    for variant in grids:
+        f = fair.get(variant)
+        if f is None:
+            continue
+        best = "none admissible" if f["best"] is None else _grid_point(f["best"])
+        edge = _edges(f.get("best_on_grid_edge", []))
+        rows.append([
+            variant, best, edge, _fmt(f.get("spectral_radius"), digits=5),
+            _fmt(f.get("tracking_error_rms"), 1e3),
+            _fmt(f.get("wafer_error_rms_m"), 1e3),
+            "—" if variant == "model-correction" else _fmt(f["ratio"]),
+            "—" if variant == "model-correction" else _fmt(f.get("ratio_best_vs_best")),
+            str(f["admissible"]), str(f.get("linearly_unstable", "—")),
+        ])  # fmt: skip
+        bw = f.get("best_for_wafer")
+        if bw is not None:
+            wafer_rows.append([
+                variant, _grid_point(bw["best"]), _edges(bw["best_on_grid_edge"]),
+                _fmt(bw["wafer_error_rms_m"], 1e3), _fmt(bw["tracking_error_rms"], 1e3),
+                "—" if variant == "model-correction" else _fmt(f.get("wafer_ratio_best_for_wafer")),
+            ])  # fmt: skip
+    protocol = fair.get("protocol_ratio")
     return (
-        f"<p>Each baseline gets its own best gains and filter from the grid {grid}; the objective is the "
-        "lowest worst-motor RMS tracking error among runs that neither diverge nor saturate (a run "
-        "stops at its first clipped torque). Model "
-        f"correction stays at its defaults (worst-motor RMS {_fmt(fair['model_correction_worst_rms'], 1e3)} "
-        "mrad). Ratio = tuned baseline / model correction.</p>"
+        f"<p>Every loop gets its own best gains and filter from a grid ({grid_text}); the objective is the "
+        "lowest worst-motor RMS rotor tracking error among runs that neither diverge nor saturate (a run "
+        "stops at its first clipped torque) and whose linearized closed loop is stable (max |z| &lt; 1). "
+        "Model correction at the shared defaults has worst-motor RMS "
+        f"{_fmt(fair['model_correction_worst_rms'], 1e3)} "
+        f"mrad; under the shared-gain protocol conventional / model correction is {_fmt(protocol)} on this "
+        "measure. Ratios: a tuned baseline over model correction at its defaults, and over model correction "
+        "at its own best grid point (best vs best).</p>"
         + _table(
             [
-                "baseline",
+                "loop",
                 "best grid point",
                 "on the grid's edge",
-                "tracking RMS [mrad]",
-                "ratio to model correction",
+                "max |z|",
+                "rotor tracking RMS [mrad]",
+                "wafer RMS [mm]",
+                "ratio to default model correction",
+                "ratio best vs best",
                 "admissible runs",
+                "excluded: linearly unstable",
             ],
             rows,
+        )  # fmt: skip
+        + (
+            "<p>The same admissible runs, each loop's best for the wafer instead (lowest wafer RMS error; "
+            "ratio: baseline / model correction, both so tuned):</p>"
+            + _table(
+                [
+                    "loop",
+                    "best grid point",
+                    "on the grid's edge",
+                    "wafer RMS [mm]",
+                    "rotor tracking RMS [mrad]",
+                    "wafer ratio",
+                ],
+                wafer_rows,
+            )  # fmt: skip
+            if wafer_rows
+            else ""
         )
     )
 
 
-def _scenario_table(scenario: dict[str, Any]) -> str:
+def _estimator_section(est: dict[str, Any] | None, figure: str | None, folder: Path) -> str:
+    if est is None:
+        return ""
+    cutoff = est["cutoff_hz"]
+    rows = []
+    for name, per_motor in est["estimates"].items():
+        for i, e in enumerate(per_motor, 1):
+            rel = e["relative_error"]
+            rows.append([
+                f"{name}, motor {i}", f"{e['peak_gain_db']:+.2f} dB at {e['peak_gain_hz']:.0f} Hz",
+                f"{e['peak_lead_deg']:+.1f}° at {e['peak_lead_hz']:.0f} Hz",
+                *(f"{100 * rel[k]:.1f} %" for k in ("1", "cutoff/4", "cutoff", "2 cutoff")),
+            ])  # fmt: skip
+    marks = est["marks_hz"]
+    obs, syn = est["estimates"].get("observed"), est["estimates"].get("synthetic")
+    text = ""
+    if obs and syn:
+        lo = max(o["relative_error"]["1"] for o in obs)
+        at_c = min(o["relative_error"]["cutoff"] for o in obs)
+        shape = "high-pass" if at_c > 3 * lo else "not high-pass"
+        gains = ", ".join(f"{s['peak_gain_db']:+.1f} dB at {s['peak_gain_hz']:.0f} Hz" for s in syn)
+        phases = ", ".join(f"{s['peak_lead_deg']:+.0f}° at {s['peak_lead_hz']:.0f} Hz" for s in syn)
+        text = (
+            "<p>The synthetic velocity is the observer's, corrected by the low-passed difference from the "
+            "raw "
+            "velocity (x₂ + F·(raw − x₂)); the premise of the paper's eq. 6 is that the correction removes "
+            "the "
+            "observer's error due to the model error, which needs that error to sit below ωc. Here the "
+            f"observer's relative error |x₂/θ̇ − 1| is {shape}: {100 * lo:.1f} % at {marks['1']:.0f} Hz, "
+            f"{100 * at_c:.0f} % at ωc/2π = {cutoff:g} Hz, so the part above ωc passes through uncorrected "
+            f"and the synthetic velocity is not flat: synthetic/true reaches {gains} and {phases} "
+            "(motor 1, 2).</p>"
+        )
+    head = [
+        "estimate",
+        "largest gain",
+        "largest phase lead",
+        f"|est/true − 1| at {marks['1']:.0f} Hz",
+        f"at {marks['cutoff/4']:.0f} Hz",
+        f"at {marks['cutoff']:.0f} Hz",
+        f"at {marks['2 cutoff']:.0f} Hz",
+    ]
+    ratio = ", ".join(f"{r:.3f}" for r in est["model_ratio"])
+    return (
+        "<h3>Estimators' frequency response under the model error</h3>"
+        f"<p>Each estimate over the true velocity of a rigid axis at rest at r = {MID_STROKE_RADIUS:g} m, "
+        "with "
+        f"the controller's model against the truth (mass-matrix ratio {ratio}; <code>ddrobot "
+        "analyze</code>).</p>" + text + _table(head, rows) + (_image(folder, figure) if figure else "")
+    )
+
+
+def _load_section(load: dict[str, Any] | None, figure: str | None, folder: Path) -> str:
+    if not load:
+        return ""
+    parts = [
+        "<p>A link-side load torque added to the paper's move (plant.disturbance); the paper names "
+        "load-torque variation among the disturbances but gives no values, so these are assumed. Deviation: "
+        f"{html.escape(load['deviation'])}. Recovery: time from the onset until the deviation stays within "
+        "0.1 mm.</p>"
+    ]
+    for name, exp in load["experiments"].items():
+        ov = {k.split(".")[-1]: v for k, v in exp["overrides"].items()}
+        what = []
+        if any(ov.get("load_torque", [])):
+            what.append(f"step of {_fmt(ov['load_torque'])} N m")
+        if any(ov.get("sine_amplitude", [])):
+            what.append(f"sine of {_fmt(ov['sine_amplitude'])} N m at {ov['sine_frequency_hz']:g} Hz")
+        rows = [
+            [v, _fmt(r["peak_deviation_m"], 1e3), _fmt(r["rms_deviation_m"], 1e3), _fmt(r["peak_time_s"]),
+             _fmt(r["recovery_time_s"], 1e3), _fmt(r["diverged"])]
+            for v, r in exp["variants"].items()
+        ]  # fmt: skip
+        header = [
+            "variant",
+            "peak deviation [mm]",
+            "RMS deviation [mm]",
+            "at [s]",
+            "recovery [ms]",
+            "diverged",
+        ]
+        start = ov.get("start_s", 0.0)
+        parts.append(
+            f"<h3>{html.escape(name)}: {' + '.join(what)} (motor 1, 2), from t = {start:g} s</h3>"
+            + _table(header, rows)
+        )
+    if figure:
+        parts.append(_image(folder, figure))
+    return "".join(parts)
+
+
+def _slip_section(variants: dict[str, dict[str, Any]]) -> str:
+    mc = variants["model-correction"]
+    if "slip_margin_mps2" not in mc:
+        return ""
+    limit = mc["wafer_acceleration_limit"]
+    ref = mc.get("reference_wafer_acceleration_peak")
+    rows = [
+        [v, _fmt(m["peak_wafer_acceleration"], digits=4), _fmt(m["slip_margin_mps2"], digits=3),
+         _fmt(100 * m["slip_margin_ratio"], digits=3), _fmt(m["wafer_slip"])]
+        for v, m in variants.items()
+    ]  # fmt: skip
+    slipping = [v for v, m in variants.items() if m["wafer_slip"]]
+    close = [m["slip_margin_ratio"] for v, m in variants.items() if v != "raw"]
+    ref_text = ""
+    if ref is not None:
+        ref_text = (
+            f" The reference alone peaks at {ref:.3f} m/s², a margin of {limit - ref:.3f} m/s² "
+            f"({100 * (limit - ref) / limit:.1f} % of μg); tracking errors spend it."
+        )
+    verdict = (
+        f"{len(slipping)} of {len(variants)} variants exceed it ({', '.join(slipping)})"
+        if slipping
+        else "no variant exceeds it"
+    )
+    header = ["variant", "peak wafer acc. [m/s²]", "slip margin μg − peak [m/s²]", "margin / μg [%]", "slips"]
+    lo, hi = 100 * min(close), 100 * max(close)
+    return (
+        f"<p>A wafer held by friction slips when its acceleration exceeds μg = {limit:.3f} m/s²: {verdict}; "
+        f"the variants other than raw end {lo:+.2f} % to {hi:+.2f} % from the limit (margin / μg; negative = "
+        f"beyond it).{ref_text}</p>" + _table(header, rows)
+    )
+
+
+def _toml_comments(path: Path) -> dict[str, str]:
+    """``section.key`` → the comment beside it in a scenario TOML (continuation lines joined)."""
+    comments: dict[str, str] = {}
+    section, last = "", None
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return comments
+    for line in lines:
+        head = re.match(r"^\s*\[([^\]]+)\]\s*(?:#\s*(.*))?$", line)
+        if head:
+            section, last = head.group(1).strip(), None
+            continue
+        item = re.match(r"^\s*([A-Za-z0-9_]+)\s*=.*?#\s*(.*)$", line)
+        if item:
+            last = f"{section}.{item.group(1)}" if section else item.group(1)
+            comments[last] = item.group(2).strip()
+            continue
+        if re.match(r"^\s*[A-Za-z0-9_]+\s*=", line):
+            last = None
+            continue
+        more = re.match(r"^\s+#\s*(.*)$", line)
+        if more and last is not None:
+            comments[last] += " " + more.group(1).strip()
+    return comments
+
+
+def _scenario_table(scenario: dict[str, Any], comments: dict[str, str]) -> str:
     rows = []
 
     def walk(node: dict[str, Any], prefix: str) -> None:
@@ -206,10 +491,11 @@ def _scenario_table(scenario: dict[str, Any]) -> str:
             if isinstance(v, dict):
                 walk(v, f"{prefix}{k}.")
             else:
-                rows.append([f"<code>{prefix}{k}</code>", html.escape(json.dumps(v))])
+                note = comments.get(f"{prefix}{k}", "")
+                rows.append([f"<code>{prefix}{k}</code>", html.escape(json.dumps(v)), html.escape(note)])
 
     walk(scenario, "")
-    return _table(["key", "value"], rows)
+    return _table(["key", "value", "unit, range and source (the scenario file's comment)"], rows, left=(0, 2))
 
 
 def _image(folder: Path, name: str) -> str:
@@ -217,11 +503,29 @@ def _image(folder: Path, name: str) -> str:
     return f'<img alt="{name}" src="data:image/png;base64,{data}">'
 
 
+def _move_text(scenario: dict[str, Any]) -> str:
+    tr = scenario["trajectory"]
+    if tr["kind"] == "radial":
+        what = f"radial move {tr['r_start']:g} → {tr['r_end']:g} m"
+    else:
+        what = f"{tr['kind']} move"
+    return f"{what} in {tr['duration_s']:g} s ({tr['profile']}), then {tr['settle_s']:g} s of settling"
+
+
 def render(folder: Path) -> str:
     """The report's HTML for a reproduce folder (claims recomputed from its metrics.json)."""
     metrics = json.loads((folder / "metrics.json").read_text())
     variants = metrics["variants"]
-    claims = evaluate_claims(variants["conventional"], variants["model-correction"], variants.get("raw"))
+    loops = metrics.get("loop_stability", {})
+    load = metrics.get("load_disturbance")
+    claims = evaluate_claims(
+        variants["conventional"],
+        variants["model-correction"],
+        variants.get("raw"),
+        loop=loops.get("conventional"),
+        load=None if load is None else load["experiments"],
+    )
+    fair = metrics["fair_comparison"]
     fig = metrics["figures"]
     playback = (
         '<p>Watch the move: <a href="playback.html">playback.html</a> (model correction solid, conventional '
@@ -230,41 +534,79 @@ def render(folder: Path) -> str:
         else ""
     )
     scenario = read_scenario(folder / "model-correction")
+    comments = _toml_comments(Path(metrics["scenario"]))
+    c = scenario["controller"]
+    mc = variants["model-correction"]
+    run_s = mc["sim_time_s"]
+    free = mc.get("natural_frequencies_hz", {}).get("free", [])
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>ddrobot: model correction control"
         f"</title><style>{CSS}</style></head><body>",
         "<h1>Model correction control of a direct-drive wafer handler</h1>",
-        f"<p>Scenario <code>{html.escape(metrics['scenario'])}</code>: radial move 0.2 → 0.7 m, "
-        f"{metrics['runs']} simulations in {metrics['wall_time_s']:.0f} s. Paper's protocol: the same gains "
-        "and filter for both loops; the conventional loop is model correction with the observer disconnected "
-        "(θ̇s = F·raw).</p>",
+        '<div class="headline">'
+        + "".join(f"<p>{html.escape(s)}</p>" for s in headline(claims, fair))
+        + "</div>",
+        f"<p>Scenario <code>{html.escape(metrics['scenario'])}</code>: {_move_text(scenario)}; "
+        f"{metrics['runs']} simulations in {metrics['wall_time_s']:.0f} s. Protocol of this reproduction: "
+        "the same "
+        f"gains and filter for every loop (PD {c['pd']['bandwidth_hz']:g} Hz, disturbance observer "
+        f"{c['dob']['bandwidth_hz']:g} Hz, corrector filter {c['filter']['cutoff_hz']:g} Hz, observer "
+        f"{c['observer']['bandwidth_hz']:g} Hz); the conventional loop is model correction with the observer "
+        "disconnected (θ̇s = F·raw).</p>",
         playback,
         "<h2>Claims</h2>",
-        _claim_lines(claims, metrics.get("loop_stability", {})),
+        "<p>The tracking claim is checked at three places along the drive, against the same thresholds: "
+        + "; ".join(f"{PLACE_LABELS[p]}: {html.escape(m)}" for p, (_, _, m) in PLACES.items())
+        + ". The paper's Figs. 6–7 plot the motor (rotor) tracking error.</p>",
+        _claim_lines(claims, variants),
+        "<h3>Linear stability at mid-stroke, beside the simulated runs</h3><p>The loop linearized at rest "
+        "at "
+        f"r = {MID_STROKE_RADIUS:g} m (flexible drive and viscous friction; Coulomb friction and ripple "
+        "left out), "
+        "discretized with its zero-order hold and closed by each variant's discrete controller "
+        f"(<code>ddrobot analyze</code>). A run of {run_s:g} s cannot show a mode that grows by a fraction "
+        "of a "
+        "percent per period; this can.</p>",
+        _stability_table(loops, variants),
         "<h2>Metrics per feedback variant</h2>",
         _variant_table(variants),
         "<h3>RMS velocity error [rad/s] of every estimate, against the true rotor velocity and its "
         "rigid-body part</h3>",
         _velocity_table(variants),
-        "<h3>Linear stability at mid-stroke</h3><p>The loop linearized at rest at r = 0.45 m (flexible "
-        "drive and viscous friction; Coulomb friction and ripple left out), discretized with its "
-        "zero-order hold and closed by each variant's discrete controller (<code>ddrobot analyze</code>). "
-        "A run of 1.5 s cannot show a mode that grows by a fraction of a percent per period; this can.</p>",
-        _stability_table(metrics["loop_stability"]),
-        "<h2>Velocity estimates (Figs. 4–5)</h2>",
+        "<h3>Equivalent time shift of every estimate [ms] (<code>velocity_delay_ms</code>)</h3><p>The shift "
+        "s "
+        "that best fits estimate(t) ≈ true rotor velocity(t + s) during the move (least squares; negative: "
+        "the "
+        "estimate lags, positive: it leads), motor 1, 2.</p>",
+        _delay_table(variants),
+        "<h2>Velocity estimates (Figs. 4–5)</h2><p>Top: the paper's panel, with each estimate's time shift "
+        "in "
+        "the legend, and a zoom beside it (the shaded span). Bottom: each estimate minus the true rotor "
+        f"velocity; the synthetic velocity's residual is the motor-side vibration ({_hz(free)}) that no "
+        "band-limited estimate follows.</p>",
         _image(folder, fig["velocity_motor1"]),
         _image(folder, fig["velocity_motor2"]),
-        "<h2>Tracking error (Figs. 6–7)</h2>",
+        _estimator_section(metrics.get("estimators"), fig.get("estimators"), folder),
+        "<h2>Tracking error (Figs. 6–7)</h2><p>Conventional vs model correction at the rotor (θref − "
+        "θrotor, the "
+        "angle the encoder reads: the paper's motor tracking error) and at the link side (θref − θlink), "
+        "then "
+        "at the wafer, then the wafer error of every variant.</p>",
         _image(folder, fig["tracking_motor1"]),
         _image(folder, fig["tracking_motor2"]),
+        _image(folder, fig["tracking_wafer"]) if "tracking_wafer" in fig else "",
         _image(folder, fig["wafer_error"]),
+        "<h2>Load disturbance</h2>",
+        _load_section(load, fig.get("load_disturbance"), folder) or "<p>Not run.</p>",
+        "<h2>Wafer slip</h2>",
+        _slip_section(variants),
         "<h2>Robustness</h2><p>The claims re-evaluated with a payload unknown to the controller, a "
         "different structural mode, and a rotational move; nothing is retuned per row.</p>",
         _robustness_table(metrics["robustness"]) if metrics["robustness"] else "<p>Not run (quick mode).</p>",
-        "<h2>Fair comparison</h2>",
-        _fair_section(metrics["fair_comparison"]),
+        "<h2>Fair comparison: each loop at its own best stable tuning</h2>",
+        _fair_section(fair),
         "<h2>Scenario</h2>",
-        _scenario_table(scenario),
+        _scenario_table(scenario, comments),
         "</body></html>",
     ]
     return "\n".join(parts)

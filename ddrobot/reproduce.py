@@ -1,7 +1,11 @@
 """``ddrobot reproduce``: the paper's experiment, every feedback variant, claims, figures, report.
 
-The claims (DESIGN §5) are computed from the variants' metrics by :func:`evaluate_claims`, the
-same function the report uses on ``metrics.json``, so the report can never disagree with the data.
+The claims (DESIGN §5) are computed from the variants' metrics by
+:func:`ddrobot.claims.evaluate_claims`, the same function the report uses on ``metrics.json``, so
+the report can never disagree with the data. Beside the paper's protocol (the same gains and
+filter for every loop) the job runs a robustness grid, a fair comparison (every loop at its own
+best stable tuning, stability judged on the linearized closed loop) and load-disturbance
+experiments, and computes the estimators' frequency response under the model error.
 """
 
 from __future__ import annotations
@@ -12,12 +16,25 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ddrobot import scenario as sc
-from ddrobot.results import write_json
+from ddrobot.analysis import (
+    closed_loop_poles,
+    estimator_error_summary,
+    estimator_response,
+    pole_summary,
+    write_estimator_figure,
+)
+from ddrobot.claims import THRESHOLDS, evaluate_claims, headline
+from ddrobot.metrics import disturbance_response
+from ddrobot.report import write_report
+from ddrobot.results import read_timeseries, write_json
 from ddrobot.runner import Job, run_jobs
 
+__all__ = ["THRESHOLDS", "VARIANTS", "evaluate_claims", "fair_comparison", "reproduce", "robustness_jobs"]
+
 VARIANTS = ("model-correction", "conventional", "observer", "raw", "notch")
-THRESHOLDS = {"tracking_rms": 10.0, "tracking_peak": 5.0, "synthetic_ratio": 0.75, "raw_vibration": 10.0}
 ROBUST_PAYLOADS = (0.0, 0.058, 0.5)  # kg, unknown to the controller
 ROBUST_FLEX_HZ = (15.0, 22.0, 35.0)
 WAFER_DISK_RADIUS = 0.1  # m: a payload's inertia is that of a 200 mm disk of its mass
@@ -31,71 +48,32 @@ FAIR_GRID = {
     "controller.dob.bandwidth_hz": [0.0, 2.5],
     "controller.filter.cutoff_hz": [40.0, 60.0, 80.0, 100.0],
 }
-
-
-def _ratio(num: list[float], den: list[float]) -> list[float | None]:
-    return [n / d if d > 0 else None for n, d in zip(num, den, strict=True)]
-
-
-def _holds(values: list[float | None], threshold: float, above: bool) -> bool:
-    return all(v is not None and (v >= threshold if above else v < threshold) for v in values)
-
-
-def _synthetic_ratio(errors: dict[str, list[float]]) -> list[float | None]:
-    best_other = [min(f, o) for f, o in zip(errors["filtered"], errors["observed"], strict=True)]
-    return _ratio(errors["synthetic"], best_other)
-
-
-def evaluate_claims(
-    conventional: dict[str, Any], correction: dict[str, Any], raw: dict[str, Any] | None = None
-) -> dict[str, Any]:
-    """The paper's claims from two (or three) runs' metrics.
-
-    ``tracking_improvement``: conventional / model-correction RMS and peak tracking error per motor
-    (≥ 10 and ≥ 5). ``synthetic_vs_best_other``: synthetic RMS velocity error over the smaller of
-    the filtered and observed ones, in the model-correction run (< 0.75), against the true rotor
-    velocity and (``_rigid``) against its rigid-body part. With ``raw``: raw velocity
-    feedback vibrates (RMS tracking error ≥ 10× model correction) or diverges; the conventional
-    loop is stable.
-    """
-    rms = _ratio(conventional["tracking_error_rms"], correction["tracking_error_rms"])
-    peak = _ratio(conventional["tracking_error_peak"], correction["tracking_error_peak"])
-    synthetic, synthetic_rigid = (
-        _synthetic_ratio(correction[key]) for key in ("velocity_error_rms", "velocity_error_rms_rigid")
-    )
-    stable = not (conventional["diverged"] or correction["diverged"])
-    claims: dict[str, Any] = {
-        "tracking_improvement": {
-            "rms": rms,
-            "peak": peak,
-            "rms_threshold": THRESHOLDS["tracking_rms"],
-            "peak_threshold": THRESHOLDS["tracking_peak"],
-            "holds": stable and _holds(rms, THRESHOLDS["tracking_rms"], True),
-            "peak_holds": stable and _holds(peak, THRESHOLDS["tracking_peak"], True),
-        },
-        "synthetic_vs_best_other": {
-            "value": synthetic,
-            "threshold": THRESHOLDS["synthetic_ratio"],
-            "holds": not correction["diverged"] and _holds(synthetic, THRESHOLDS["synthetic_ratio"], False),
-        },
-        "synthetic_vs_best_other_rigid": {
-            "value": synthetic_rigid,
-            "threshold": THRESHOLDS["synthetic_ratio"],
-            "reference": "rotor velocity low-passed at 100 Hz (zero phase): the rigid-body part",
-            "holds": not correction["diverged"]
-            and _holds(synthetic_rigid, THRESHOLDS["synthetic_ratio"], False),
-        },
-        "conventional_stable": {"holds": not conventional["diverged"]},
-    }
-    if raw is not None:
-        vib = _ratio(raw["tracking_error_rms"], correction["tracking_error_rms"])
-        claims["raw_vibrates"] = {
-            "diverged": raw["diverged"],
-            "rms_vs_model_correction": vib,
-            "threshold": THRESHOLDS["raw_vibration"],
-            "holds": raw["diverged"] or _holds(vib, THRESHOLDS["raw_vibration"], True),
-        }
-    return claims
+# Model correction's own grid, for the best-vs-best comparison: a search over PD 8–32 Hz, DOB
+# 0–20 Hz and cutoff 10–60 Hz found a flat optimum near PD 20–24 Hz, DOB 5–15 Hz, cutoff 20–40 Hz
+# (observer at its 40 Hz default); this grid brackets it.
+FAIR_GRID_MODEL_CORRECTION = {
+    "controller.pd.bandwidth_hz": [16.0, 20.0, 24.0],
+    "controller.dob.bandwidth_hz": [5.0, 10.0, 15.0],
+    "controller.filter.cutoff_hz": [20.0, 30.0, 40.0],
+}
+FAIR_GRIDS = {"conventional": FAIR_GRID, "notch": FAIR_GRID, "model-correction": FAIR_GRID_MODEL_CORRECTION}
+# Load-torque variation, which the paper names among the disturbances without giving values: the
+# magnitudes and frequencies here are ASSUMED (a step of about a third of the move's peak torque,
+# in the middle of the move; sines inside the 8 Hz servo band and near the 22 Hz structural mode).
+LOAD_EXPERIMENTS = {
+    "step": {"plant.disturbance.load_torque": [1.0, 1.0], "plant.disturbance.start_s": 0.5},
+    "sine-5hz": {
+        "plant.disturbance.sine_amplitude": [0.5, 0.5],
+        "plant.disturbance.sine_frequency_hz": 5.0,
+        "plant.disturbance.start_s": 0.0,
+    },
+    "sine-20hz": {
+        "plant.disturbance.sine_amplitude": [0.5, 0.5],
+        "plant.disturbance.sine_frequency_hz": 20.0,
+        "plant.disturbance.start_s": 0.0,
+    },
+}
+LOAD_FOLDER = "load"
 
 
 def _payload_overrides(mass: float) -> dict[str, Any]:
@@ -109,14 +87,28 @@ def _pair(name: str, base: dict[str, Any], overrides: dict[str, Any]) -> list[Jo
     ]
 
 
+def _move_label(trajectory: dict[str, Any]) -> str:
+    if trajectory["kind"] == "radial":
+        return f"radial {trajectory['r_start']:g} → {trajectory['r_end']:g} m"
+    sweep = math.degrees(trajectory["direction_end"] - trajectory["direction_start"])
+    return f"{trajectory['kind']} {sweep:g}° at r = {trajectory['radius']:g} m"
+
+
 def robustness_jobs(base: dict[str, Any]) -> tuple[list[Job], list[dict[str, Any]]]:
     """Conventional and model-correction runs on the payload × mode grid and a rotational move."""
     rows, jobs = [], []
+    move = _move_label(base["trajectory"])
     for mass, hz in itertools.product(ROBUST_PAYLOADS, ROBUST_FLEX_HZ):
         name = f"payload {mass:g} kg, mode {hz:g} Hz"
-        rows.append({"name": name, "payload_kg": mass, "flex_hz": hz, "move": "radial 0.2 → 0.7 m"})
+        rows.append({"name": name, "payload_kg": mass, "flex_hz": hz, "move": move})
         jobs += _pair(name, base, {**_payload_overrides(mass), "plant.flex.frequency_hz": hz})
-    name = "rotational 90° at r = 0.45 m"
+    trajectory = {
+        **ROTATIONAL,
+        "profile": base["trajectory"]["profile"],
+        "duration_s": base["trajectory"]["duration_s"],
+        "settle_s": base["trajectory"]["settle_s"],
+    }
+    name = _move_label(trajectory)
     rows.append(
         {
             "name": name,
@@ -125,33 +117,31 @@ def robustness_jobs(base: dict[str, Any]) -> tuple[list[Job], list[dict[str, Any
             "move": name,
         }
     )
-    trajectory = {
-        **ROTATIONAL,
-        "profile": base["trajectory"]["profile"],
-        "duration_s": base["trajectory"]["duration_s"],
-        "settle_s": base["trajectory"]["settle_s"],
-    }
     jobs += _pair(name, {**base, "trajectory": trajectory}, {})
     return jobs, rows
 
 
+def _grid_name(variant: str, values: tuple[float, ...]) -> str:
+    return f"{variant}|" + ",".join(f"{v:g}" for v in values)
+
+
 def fair_jobs(base: dict[str, Any]) -> list[Job]:
-    """The grid search giving the conventional and notch loops their own best gains and filter."""
-    keys = list(FAIR_GRID)
+    """The grid searches giving every loop (conventional, notch, model correction) its own best
+    gains and filter (:data:`FAIR_GRIDS`); a run stops at its first clipped torque."""
     return [
         Job(
-            f"{fb}|" + ",".join(f"{v:g}" for v in values),
+            _grid_name(fb, values),
             sc.resolve(
                 base,
                 {
-                    **dict(zip(keys, values, strict=True)),
+                    **dict(zip(grid, values, strict=True)),
                     "controller.feedback": fb,
                     "sim.stop_on_saturation": True,
                 },
             ),
         )
-        for fb in ("conventional", "notch")
-        for values in itertools.product(*FAIR_GRID.values())
+        for fb, grid in FAIR_GRIDS.items()
+        for values in itertools.product(*grid.values())
     ]
 
 
@@ -159,38 +149,145 @@ def _worst(metrics: dict[str, Any]) -> float:
     return max(metrics["tracking_error_rms"])
 
 
-def fair_comparison(results: dict[str, dict[str, Any]], correction: dict[str, Any]) -> dict[str, Any]:
-    """Best grid point per variant (lowest worst-motor RMS error, not diverged, not saturated)."""
+def _grid_values(name: str) -> list[float]:
+    return [float(v) for v in name.split("|", 1)[1].split(",")]
+
+
+def _on_edge(grid: dict[str, list[float]], values: list[float]) -> list[str]:
+    return [
+        k for k, v in zip(grid, values, strict=True)
+        if v in (grid[k][0], grid[k][-1]) and v > 0  # 0 = off: a natural edge
+    ]  # fmt: skip
+
+
+def fair_comparison(
+    results: dict[str, dict[str, Any]],
+    correction: dict[str, Any],
+    linear: dict[str, dict[str, Any]] | None = None,
+    protocol: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Best grid point per variant: the lowest worst-motor RMS error among runs that neither diverge
+    nor saturate and (with ``linear``, pole summaries by run name) whose linearized loop is stable.
+
+    ``ratio``: a tuned baseline over model correction at its defaults; ``ratio_best_vs_best``:
+    over model correction at its own best grid point (when the results hold its grid);
+    ``wafer_ratio_best_vs_best``: the same tunings' wafer RMS error ratio. ``best_for_wafer``: the
+    admissible grid point with the lowest wafer RMS error instead (``wafer_ratio_best_for_wafer``).
+    ``protocol``: the conventional run at the shared defaults, giving ``protocol_ratio``, the
+    paper-protocol figure to set beside them.
+    """
     out: dict[str, Any] = {
         "grid": FAIR_GRID,
+        "grids": FAIR_GRIDS,
         "objective": "max over motors of tracking_error_rms",
+        "admissible": "neither diverged nor saturated, linearized closed loop stable (max |z| < 1)",
         "model_correction_worst_rms": _worst(correction),
+        "protocol_ratio": None if protocol is None else _worst(protocol) / _worst(correction),
     }
-    keys = list(FAIR_GRID)
-    for variant in ("conventional", "notch"):
-        admissible = {
+    for variant, grid in FAIR_GRIDS.items():
+        keys = list(grid)
+        simulated = {
             name: m for name, m in results.items()
             if name.startswith(f"{variant}|") and not m["diverged"] and not m["saturated"]
         }  # fmt: skip
+        unstable = [n for n in simulated if linear is not None and n in linear and not linear[n]["stable"]]
+        admissible = {n: m for n, m in simulated.items() if n not in unstable}
         if not admissible:
-            out[variant] = {"best": None, "ratio": None, "admissible": 0}
+            out[variant] = {"best": None, "ratio": None, "admissible": 0, "linearly_unstable": len(unstable)}
             continue
         name = min(admissible, key=lambda n: _worst(admissible[n]))
-        values = [float(v) for v in name.split("|", 1)[1].split(",")]
+        values = _grid_values(name)
         best = admissible[name]
-        on_edge = [
-            k for k, v in zip(keys, values, strict=True)
-            if v in (FAIR_GRID[k][0], FAIR_GRID[k][-1]) and v > 0  # 0 = off: a natural edge
-        ]  # fmt: skip
+        on_edge = _on_edge(grid, values)
+        wafer_name = min(admissible, key=lambda n: admissible[n].get("wafer_error_rms_m") or math.inf)
+        wafer_values = _grid_values(wafer_name)
         out[variant] = {
             "best": dict(zip(keys, values, strict=True)),
             "best_on_grid_edge": on_edge,
             "tracking_error_rms": best["tracking_error_rms"],
             "worst_rms": _worst(best),
+            "wafer_error_rms_m": best.get("wafer_error_rms_m"),
+            "spectral_radius": None
+            if linear is None or name not in linear
+            else linear[name]["spectral_radius"],
             "ratio": _worst(best) / _worst(correction),
             "admissible": len(admissible),
+            "linearly_unstable": len(unstable),
+            "best_for_wafer": {
+                "best": dict(zip(keys, wafer_values, strict=True)),
+                "best_on_grid_edge": _on_edge(grid, wafer_values),
+                "wafer_error_rms_m": admissible[wafer_name].get("wafer_error_rms_m"),
+                "tracking_error_rms": admissible[wafer_name]["tracking_error_rms"],
+            },
         }
+    mc = out["model-correction"]
+    for variant in ("conventional", "notch"):
+        entry = out[variant]
+        if mc["best"] is None or entry["best"] is None:
+            continue
+        entry["ratio_best_vs_best"] = entry["worst_rms"] / mc["worst_rms"]
+        if entry["wafer_error_rms_m"] and mc["wafer_error_rms_m"]:
+            entry["wafer_ratio_best_vs_best"] = entry["wafer_error_rms_m"] / mc["wafer_error_rms_m"]
+        own, theirs = entry["best_for_wafer"]["wafer_error_rms_m"], mc["best_for_wafer"]["wafer_error_rms_m"]
+        if own and theirs:
+            entry["wafer_ratio_best_for_wafer"] = own / theirs
     return out
+
+
+def load_jobs(base: dict[str, Any], folder: Path) -> list[Job]:
+    """Every variant under each load-torque experiment of :data:`LOAD_EXPERIMENTS`."""
+    return [
+        Job(
+            f"load:{name}|{v}",
+            sc.resolve(base, {**overrides, "controller.feedback": v}),
+            folder / LOAD_FOLDER / name / v,
+        )
+        for name, overrides in LOAD_EXPERIMENTS.items()
+        for v in VARIANTS
+    ]
+
+
+def _wafer(frame: Any) -> np.ndarray:
+    return np.column_stack([frame["wafer_x"].to_numpy(), frame["wafer_y"].to_numpy()])
+
+
+def load_disturbance(folder: Path, results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Peak and RMS wafer deviation from each variant's undisturbed run, and the time to recover
+    into 0.1 mm after a step (a sustained sine has none)."""
+    undisturbed = {v: read_timeseries(folder / v) for v in VARIANTS}
+    experiments: dict[str, Any] = {}
+    for name, overrides in LOAD_EXPERIMENTS.items():
+        start = overrides.get("plant.disturbance.start_s", 0.0)
+        sustained = any(overrides.get("plant.disturbance.sine_amplitude", [0.0]))
+        runs = {}
+        for v in VARIANTS:
+            frame = read_timeseries(folder / LOAD_FOLDER / name / v)
+            base = undisturbed[v]
+            t = base["t"].to_numpy()
+            metrics = results[f"load:{name}|{v}"]
+            response = disturbance_response(t, _wafer(frame), _wafer(base), start)
+            if sustained:
+                response["recovery_time_s"] = None  # a sine never ends: nothing to recover from
+            runs[v] = {
+                **response,
+                "diverged": metrics["diverged"],
+                "wafer_error_peak_m": metrics["wafer_error_peak_m"],
+                "tracking_error_peak": metrics["tracking_error_peak"],
+            }
+        experiments[name] = {
+            "overrides": overrides,
+            "folder": f"{LOAD_FOLDER}/{name}",
+            "sustained": sustained,
+            "variants": runs,
+        }
+    return {
+        "deviation": "distance of the wafer to where the same variant's undisturbed run puts it (same noise)",
+        "experiments": experiments,
+    }
+
+
+def _linear(scenario: dict[str, Any]) -> dict[str, Any]:
+    return pole_summary(closed_loop_poles(scenario), 1.0 / scenario["controller"]["rate_hz"])
 
 
 def reproduce(
@@ -200,10 +297,8 @@ def reproduce(
 
     ``quick`` skips the robustness grid and the fair-comparison search (tests use it).
     """
-    from ddrobot.analysis import closed_loop_poles, pole_summary
     from ddrobot.figures import write_figures
     from ddrobot.playback import write_html
-    from ddrobot.report import write_report
 
     t0 = time.perf_counter()
     folder = Path(out)
@@ -211,29 +306,47 @@ def reproduce(
     main = [Job(v, sc.resolve(base, {"controller.feedback": v}), folder / v) for v in VARIANTS]
     robust, rows = ([], []) if quick else robustness_jobs(base)
     fair = [] if quick else fair_jobs(base)
-    results = run_jobs(main + robust + fair, workers, progress, desc="reproduce")
+    load = load_jobs(base, folder)
+    results = run_jobs(main + load + robust + fair, workers, progress, desc="reproduce")
     variants = {v: results[v] for v in VARIANTS}
-    claims = evaluate_claims(variants["conventional"], variants["model-correction"], variants["raw"])
+    loops = {v: _linear(sc.resolve(base, {"controller.feedback": v})) for v in VARIANTS}
+    load_result = load_disturbance(folder, results)
+    claims = evaluate_claims(
+        variants["conventional"],
+        variants["model-correction"],
+        variants["raw"],
+        loop=loops["conventional"],
+        load=load_result["experiments"],
+    )
     for row in rows:
         row["conventional"] = results[f"{row['name']}|conventional"]
         row["model-correction"] = results[f"{row['name']}|model-correction"]
-    fair_result = (
-        None
-        if quick
-        else fair_comparison({j.name: results[j.name] for j in fair}, variants["model-correction"])
-    )
-    loops = {v: pole_summary(closed_loop_poles(sc.resolve(base, {"controller.feedback": v})),
-                             1.0 / base["controller"]["rate_hz"]) for v in VARIANTS}  # fmt: skip
-    figures = write_figures(folder, VARIANTS)
+    fair_result = None
+    if not quick:
+        grid_runs = {j.name: results[j.name] for j in fair}
+        ran = [j for j in fair if not (grid_runs[j.name]["diverged"] or grid_runs[j.name]["saturated"])]
+        linear = {j.name: _linear(j.scenario) for j in ran}
+        fair_result = fair_comparison(
+            grid_runs, variants["model-correction"], linear, variants["conventional"]
+        )
+    cutoff = base["controller"]["filter"]["cutoff_hz"]
+    freqs = np.logspace(-0.5, np.log10(0.45 * base["controller"]["rate_hz"]), 300)
+    response = estimator_response(base, freqs)
+    write_estimator_figure(response, folder / "estimators.png")
+    figures = write_figures(folder, VARIANTS, list(LOAD_EXPERIMENTS))
+    figures["estimators"] = "estimators.png"
     write_html([folder / "model-correction", folder / "conventional"], folder / "playback.html")
     metrics = {
         "schema": "ddrobot.reproduce/1",
         "scenario": str(sc.PAPER_SCENARIO),
         "variants": variants,
         "claims": claims,
+        "headline": headline(claims, fair_result),
         "robustness": rows,
         "fair_comparison": fair_result,
         "loop_stability": loops,
+        "load_disturbance": load_result,
+        "estimators": estimator_error_summary(response, cutoff),
         "figures": figures,
         "runs": len(results),
         "wall_time_s": time.perf_counter() - t0,

@@ -30,8 +30,67 @@ def test_order_of_magnitude_tracking_improvement(paper: Path) -> None:
     ti = claims["tracking_improvement"]
     assert ti["holds"] and all(r >= 10 for r in ti["rms"]), ti
     assert ti["peak_holds"] and all(r >= 5 for r in ti["peak"]), ti
-    assert claims["conventional_stable"]["holds"]
+    # the shared-gain conventional loop survives the run but its linearized loop is unstable
+    stable = claims["conventional_stable"]
+    assert stable["simulated_stable"] and stable["linear_stable"] is False and not stable["holds"]
+    assert 1.0 < stable["spectral_radius"] < 1.001
     assert claims["raw_vibrates"]["holds"]
+
+
+def test_claims_at_rotor_link_and_wafer(paper: Path) -> None:
+    metrics = _metrics(paper)
+    claims = metrics["claims"]
+    link, wafer = claims["tracking_improvement_link"], claims["tracking_improvement_wafer"]
+    assert all(5 < r < 10 for r in link["rms"]) and not link["holds"], link
+    assert 5 < wafer["rms"] < 10 and 4 < wafer["peak"] < 5 and not wafer["holds"], wafer
+    first = metrics["headline"][0]
+    assert "holds at the rotor but not at the link side or at the wafer" in first, first
+    assert "unstable" in metrics["headline"][1]
+    head = (paper / "report.html").read_text().split('<div class="headline">')[1].split("</div>")[0]
+    assert "at the link side RMS 9.2×, 5.8×" in head and "unstable" in head
+
+
+def test_velocity_delay_and_estimator_response(paper: Path) -> None:
+    metrics = _metrics(paper)
+    delay = metrics["variants"]["model-correction"]["velocity_delay_ms"]
+    # 2nd-order low-pass at 20 Hz, ζ 0.7: group delay 2ζ/ωc = 11.1 ms (plus half a sample of the derivative)
+    assert all(-12.0 < d < -11.0 for d in delay["filtered"]), delay
+    assert all(0.2 < d < 2.0 for d in delay["observed"]), delay  # the model error makes it lead
+    assert all(-0.5 < d < 0.0 for d in delay["synthetic"]), delay
+    syn = metrics["estimators"]["estimates"]["synthetic"]
+    assert all(2.0 < m["peak_gain_db"] < 3.5 and 8.0 < m["peak_lead_deg"] < 15.0 for m in syn), syn
+    obs = metrics["estimators"]["estimates"]["observed"]
+    assert all(m["relative_error"]["cutoff"] > 10 * m["relative_error"]["1"] for m in obs)  # high-pass
+
+
+def test_vibration_load_and_slip(paper: Path) -> None:
+    metrics = _metrics(paper)
+    claims = metrics["claims"]
+    assert claims["vibration_suppression"]["holds"]
+    load = metrics["load_disturbance"]["experiments"]
+    assert set(load) == {"step", "sine-5hz", "sine-20hz"}
+    step = load["step"]["variants"]
+    assert step["model-correction"]["recovery_time_s"] < step["conventional"]["recovery_time_s"]
+    assert load["sine-5hz"]["variants"]["model-correction"]["recovery_time_s"] is None  # sustained
+    assert set(claims["load_disturbance"]["peak_deviation_ratio"]) == set(load)
+    for name, m in metrics["variants"].items():
+        assert m["slip_margin_mps2"] == pytest.approx(
+            m["wafer_acceleration_limit"] - m["peak_wafer_acceleration"]
+        )
+        if name != "raw":
+            assert -0.02 < m["slip_margin_ratio"] < 0.0, (name, m["slip_margin_ratio"])  # all slip, barely
+    assert not claims["no_slip"]["holds"]
+
+
+def test_report_text_follows_the_data(paper: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "paper"
+    shutil.copytree(paper, copy)
+    text = render(copy)
+    assert "330 Hz and 454 Hz" in text and "300–450" not in text
+    metrics = _metrics(copy)
+    metrics["variants"]["model-correction"]["natural_frequencies_hz"]["free"] = [111.0, 222.0]
+    (copy / "metrics.json").write_text(json.dumps(metrics))
+    assert "111 Hz and 222 Hz" in render(copy)
 
 
 def test_synthetic_velocity_beats_filtered_and_observed(paper: Path) -> None:
@@ -48,7 +107,8 @@ def test_synthetic_velocity_beats_filtered_and_observed(paper: Path) -> None:
 
 def test_outputs_exist(paper: Path) -> None:
     for name in ("fig4_velocity_motor1.png", "fig5_velocity_motor2.png", "fig6_tracking_motor1.png",
-                 "fig7_tracking_motor2.png", "wafer_error.png", "report.html", "playback.html"):  # fmt: skip
+                 "fig7_tracking_motor2.png", "fig6_7_tracking_wafer.png", "wafer_error.png",
+                 "load_disturbance.png", "estimators.png", "report.html", "playback.html"):  # fmt: skip
         assert (paper / name).stat().st_size > 1000, name
     for variant in VARIANTS:
         assert is_result(paper / variant)
@@ -59,7 +119,9 @@ def test_outputs_exist(paper: Path) -> None:
 def test_report_claims_are_computed_from_metrics_json(paper: Path, tmp_path: Path) -> None:
     copy = tmp_path / "paper"
     shutil.copytree(paper, copy)
-    assert "fails" not in render(copy).split("<h2>Claims</h2>")[1].split("<h2>")[0].split("Synthetic")[0]
+    items = render(copy).split("<h2>Claims</h2>")[1].split("<h2>")[0].split("</li>")
+    assert "at the rotor" in items[0] and "fails" not in items[0]
+    assert "at the link side" in items[1] and "fails" in items[1]
     metrics = _metrics(copy)
     metrics["variants"]["conventional"]["tracking_error_rms"] = [
         2 * v for v in metrics["variants"]["model-correction"]["tracking_error_rms"]

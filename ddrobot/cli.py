@@ -1,11 +1,19 @@
-"""The ``ddrobot`` command line (DESIGN.md §7). User mistakes: one line on stderr, exit code 2."""
+"""The ``ddrobot`` command line (DESIGN.md §7). User mistakes: one line on stderr, exit code 2.
+
+SIGINT (Ctrl-C) and SIGTERM stop a command with exit code 130 and 143 (128 + the signal): files
+are written atomically, so nothing left behind looks complete, and a rerun of a sweep resumes. A
+second signal while the first one is handled ends the process at once.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -45,9 +53,17 @@ def _cmd_info(args: argparse.Namespace) -> int:
             inertia = 0.0 if mass == 0 else TABLE_I_WAFER_INERTIA
         payload = Payload(mass=mass, inertia=inertia, offset=args.payload_offset or 0.0)
     if args.write_urdf is not None:
+        from pathlib import Path
+
+        from ddrobot.atomic import check_folder, writing
+
         if payload is None:
             raise InputError("--write-urdf: give the payload to write (--payload-mass/-inertia/-offset)")
-        written = write_payload_urdf(payload, args.write_urdf, args.urdf)
+        if Path(args.write_urdf).is_dir():
+            raise InputError(f"--write-urdf: {args.write_urdf!r} is not allowed; it is a folder, give a file")
+        check_folder(Path(args.write_urdf).parent, "--write-urdf")
+        with writing(Path(args.write_urdf).parent, "--write-urdf"):
+            written = write_payload_urdf(payload, args.write_urdf, args.urdf)
         print(f"payload URDF written: {written}", file=sys.stderr)
     model = RobotModel.from_urdf(args.urdf, payload=payload)
     if args.theta is not None and args.theta.shape != (model.nq,):
@@ -87,6 +103,7 @@ def _summary_lines(metrics: dict) -> str:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
+    from ddrobot.atomic import check_folder, writing
     from ddrobot.fast_loop import compile_kernels
     from ddrobot.results import write_result
     from ddrobot.simulation import choose_engine, simulate
@@ -95,10 +112,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.feedback is not None:
         overrides.append(f"controller.feedback={json.dumps(args.feedback)}")
     scenario = sc.load(args.scenario, overrides)
+    check_folder(args.out)  # before the run, not after it
     if choose_engine(scenario["sim"]) == "compiled":
         compile_kernels()  # once per process (numba's cache): not part of the run's wall time
     result = simulate(scenario, progress=not args.json and sys.stderr.isatty())
-    folder = write_result(args.out, result.metrics, result.timeseries, scenario)
+    with writing(args.out):
+        folder = write_result(args.out, result.metrics, result.timeseries, scenario)
     if args.json:
         print(json.dumps({"schema": "ddrobot.result/1", **result.metrics}, indent=2))
     else:
@@ -108,9 +127,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from ddrobot.reproduce import reproduce
+    from pathlib import Path
 
-    report = reproduce(args.out, workers=args.workers, progress=sys.stderr.isatty(), quick=args.quick)
+    from ddrobot.atomic import check_folder, writing
+    from ddrobot.reproduce import reproduce
+    from ddrobot.sweep import check_workers
+
+    check_workers(args.workers)
+    check_folder(args.out)
+    for name in ("metrics.json", "report.html"):  # an interrupted rerun must not look complete
+        (Path(args.out) / name).unlink(missing_ok=True)
+    with writing(args.out):
+        report = reproduce(args.out, workers=args.workers, progress=sys.stderr.isatty(), quick=args.quick)
     metrics = json.loads((report.parent / "metrics.json").read_text())
     claims = metrics["claims"]
     ti, sv = claims["tracking_improvement"], claims["synthetic_vs_best_other"]
@@ -140,8 +168,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
     from ddrobot.analysis import analyze
+    from ddrobot.atomic import check_folder, writing
 
-    summary = analyze(sc.load(args.scenario, list(args.set or [])), args.out)
+    scenario = sc.load(args.scenario, list(args.set or []))
+    check_folder(args.out)
+    with writing(args.out):
+        summary = analyze(scenario, args.out)
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
@@ -171,9 +203,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from ddrobot.bench import render, run_bench
+    from ddrobot.sweep import check_workers
 
-    if args.workers < 1:
-        raise InputError(f"--workers: {args.workers} is not allowed; at least 1")
+    check_workers(args.workers)
     figures = run_bench(quick=args.quick, workers=args.workers)
     print(json.dumps(figures, indent=2) if args.json else render(figures))
     return 0
@@ -242,20 +274,64 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived: the command stops with exit code 128 + ``signum``."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _stop_pool_workers() -> None:
+    """Terminate this process's multiprocessing workers (``reproduce``'s process pool): alive, they
+    would make the pool's shutdown run every queued job first. Dask's workers (a sweep's embedded
+    cluster) are left to the cluster, which closes them as the exception unwinds."""
+    import multiprocessing
+
+    for proc in multiprocessing.active_children():
+        if not proc.name.startswith("Dask"):
+            proc.terminate()
+
+
+def _on_signal(signum: int, frame: object) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal: out at once
+        signal.signal(sig, lambda s, f: os._exit(128 + s))
+    _stop_pool_workers()
+    raise Interrupted(signum)
+
+
+@contextmanager
+def _signals() -> Iterator[None]:
+    """SIGINT and SIGTERM raise :class:`Interrupted` while the command runs (main thread only)."""
+    try:
+        previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    except ValueError:  # not the main thread: leave the handlers alone
+        previous = {}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code."""
     try:
-        args = build_parser().parse_args(argv)
-        return int(args.func(args))
+        with _signals():
+            args = build_parser().parse_args(argv)
+            return int(args.func(args))
     except InputError as exc:
         print(f"ddrobot: error: {exc}", file=sys.stderr)
         return 2
     except ClusterLost as exc:
         print(f"ddrobot: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("ddrobot: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Interrupted) else signal.SIGINT
+        name = "terminated" if signum == signal.SIGTERM else "interrupted"
+        print(f"ddrobot: {name} ({signal.Signals(signum).name}); finished files are kept, none half-written",
+              file=sys.stderr)  # fmt: skip
+        return 128 + signum
 
 
 if __name__ == "__main__":

@@ -130,7 +130,10 @@ def read_recording(folder: str | os.PathLike[str]) -> Recording:
     missing = [c for c in ("t", *motors, *_WAFER_COLUMNS) if c not in frame.columns]
     if missing:
         raise InputError(f"result: {str(path)!r} has no time series {', '.join(missing)}")
-    data = frame[["t", *motors, *_WAFER_COLUMNS]].to_numpy(dtype=float)
+    try:
+        data = frame[["t", *motors, *_WAFER_COLUMNS]].to_numpy(dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"result: {str(path)!r}: the time series holds values that aren't numbers") from None
     t = data[:, 0]
     if len(t) < 2 or not np.all(np.isfinite(data)) or np.any(np.diff(t) <= 0):
         raise InputError(
@@ -551,9 +554,16 @@ def _interrupt(signum: int, frame: Any) -> None:
 
 
 def _cmd_play(args: argparse.Namespace) -> int:
+    from ddrobot.atomic import check_folder, writing
+
     options = {"speed": args.speed, "fps": args.fps, "exaggerate": args.exaggerate, "zmq_url": args.zmq_url}
     if args.html is not None:
-        print(f"playback  {write_html(args.results, Path(args.html), **options)}")
+        html = Path(args.html)
+        if html.is_dir():
+            raise InputError(f"--html: {args.html!r} is not allowed; it is a folder, give a file name")
+        check_folder(html.parent, "--html")  # before the work, not after it
+        with writing(html.parent, "--html"):
+            print(f"playback  {write_html(args.results, html, **options)}")
         return 0
     viewer = play(args.results, **options)
     print(f"meshcat   {viewer.url()}", flush=True)

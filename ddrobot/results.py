@@ -57,7 +57,7 @@ def is_result(folder: str | os.PathLike[str]) -> bool:
         return False
     try:
         return json.loads(p.read_text()).get("schema") == SCHEMA
-    except (json.JSONDecodeError, AttributeError):
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
         return False
 
 
@@ -74,7 +74,11 @@ def read_timeseries(folder: str | os.PathLike[str]) -> pd.DataFrame:
     p = Path(folder) / TIMESERIES
     if not p.is_file():
         raise InputError(f"result: {str(folder)!r} has no {TIMESERIES}")
-    return pd.read_parquet(p)
+    try:
+        return pd.read_parquet(p)
+    except Exception as exc:  # pyarrow's errors for a truncated or foreign file
+        reason = type(exc).__name__
+        raise InputError(f"result: {str(p)!r} is not a readable Parquet file ({reason})") from None
 
 
 def read_scenario(folder: str | os.PathLike[str]) -> dict[str, Any]:
@@ -82,4 +86,7 @@ def read_scenario(folder: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(folder) / SCENARIO
     if not p.is_file():
         raise InputError(f"result: {str(folder)!r} has no {SCENARIO}")
-    return tomllib.loads(p.read_text())
+    try:
+        return tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"result: {str(p)!r} is not valid TOML ({exc})") from None

@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ddrobot import scenario as sc
-from ddrobot.atomic import atomic_write, atomic_write_text
+from ddrobot.atomic import atomic_write, atomic_write_text, check_folder, writing
 from ddrobot.errors import ClusterLost, InputError
 from ddrobot.urdf_io import read_urdf_text
 
@@ -489,19 +489,21 @@ def execute(
 
     if workers is not None and scheduler is not None:
         raise InputError("--workers: not allowed with --scheduler (the cluster has its own workers)")
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers: {workers} is not allowed; at least 1")
+    check_workers(workers)
     sweep = load_spec(spec)
     cases = sweep.cases()
     folder = Path(out)
+    check_folder(folder)
     results = folder / RESULTS
-    results.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(folder / SPEC, sweep.to_toml())
+    with writing(folder):
+        results.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(folder / SPEC, sweep.to_toml())
     files = _row_files(results)
     done = set() if force else _finished(files)
     todo = [c for c in cases if c.case_id not in done]
     elapsed = 0.0
     if todo:
+        (folder / SUMMARY).unlink(missing_ok=True)  # an interrupted rerun must not look complete
         if scheduler is None:
             from ddrobot.fast_loop import compile_kernels
 
@@ -512,7 +514,8 @@ def execute(
                     files[case.case_id].unlink()
             elapsed = _run_cases(todo, results, client, len(cases), progress)
     table = load_results(folder)
-    write_summary(table, sweep, folder / SUMMARY)
+    with writing(folder):
+        write_summary(table, sweep, folder / SUMMARY)
     return SweepRun(table, len(todo), len(cases) - len(todo), elapsed, folder)
 
 
@@ -528,6 +531,13 @@ def run_sweep(
 
 
 # ---------------------------------------------------------------------------------------------- CLI
+def check_workers(workers: int | None) -> None:
+    """InputError unless ``workers`` (local worker processes) is None or 1 to 4 × the cores."""
+    most = 4 * (os.cpu_count() or 1)
+    if workers is not None and not 1 <= workers <= most:
+        raise InputError(f"--workers: {workers} is not allowed; a whole number from 1 to {most} (4 × cores)")
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     run = execute(args.spec, args.out, workers=args.workers, scheduler=args.scheduler, force=args.force)
     print(run.report())

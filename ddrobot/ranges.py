@@ -334,7 +334,10 @@ def arm_reach(urdf: str) -> tuple[float, float]:
 def _reach(path: str, mtime_ns: int, size: int) -> tuple[float, float]:
     from ddrobot.model import RobotModel
 
-    model = RobotModel.from_urdf(path)
+    try:
+        model = RobotModel.from_urdf(path)
+    except InputError as exc:
+        raise InputError(f"robot.urdf: {exc}") from None
     if not model.is_radial_arm:
         raise InputError(
             f"robot.urdf: {path!r} is not allowed; the scenario's moves need the belt-driven "

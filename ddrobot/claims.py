@@ -169,8 +169,9 @@ def evaluate_claims(
     true rotor velocity and (``_rigid``) against its rigid-body part. ``conventional_stable``: the
     run does not diverge and (with ``loop``, the conventional loop's :func:`~ddrobot.analysis.pole_summary`)
     its linearized closed loop is stable. With ``raw``: raw velocity feedback vibrates (RMS tracking
-    error ≥ 10× model correction) or diverges. ``vibration_suppression``: less wafer motion after the
-    move and settling into 0.1 mm no later than conventional. With ``load`` (the reproduce job's
+    error ≥ 10× model correction) or diverges. ``vibration_suppression``: no more wafer motion after
+    the move (RMS distance to the target) and settling into the 0.1 mm band (``settling_time_s``) no
+    later than conventional. With ``load`` (the reproduce job's
     ``load_disturbance.experiments``): model correction's peak deviation is no larger than
     conventional's in every experiment. ``no_slip``: neither run's wafer acceleration exceeds μg.
     Claims whose metrics are missing (an older metrics.json) are left out.

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from ddrobot.metrics import MOVE_AND_SETTLE_BAND_M, SETTLE_BAND_M  # noqa: E402
 from ddrobot.results import read_metrics, read_timeseries  # noqa: E402
 
 # The paper's line styles: raw hairline, filtered dashed, observed dotted, synthetic bold.
@@ -77,8 +78,11 @@ def velocity_figure(
         [f[f"{c}.m{motor}"].to_numpy()[window] for c in VELOCITY_STYLES if c != "velocity_raw"]
     )
     span = max(float(shown.max() - shown.min()), 1e-3)
-    zoom.set_ylim(float(shown.min()) - 0.15 * span, float(shown.max()) + 0.15 * span)
-    zoom.set_title(f"zoom: {1e3 * (tc - 0.03):.0f}–{1e3 * (tc + 0.03):.0f} ms (raw clipped)", fontsize=8)
+    low, high = float(shown.min()) - 0.15 * span, float(shown.max()) + 0.15 * span
+    zoom.set_ylim(low, high)
+    raw_zoom = f[f"velocity_raw.m{motor}"].to_numpy()[window]
+    clipped = " (raw clipped)" if raw_zoom.min() < low or raw_zoom.max() > high else ""
+    zoom.set_title(f"zoom: {1e3 * (tc - 0.03):.0f}–{1e3 * (tc + 0.03):.0f} ms{clipped}", fontsize=8)
     zoom.tick_params(labelsize=7)
     zoom.grid(alpha=0.3)
     ax.axvspan(tc - 0.03, tc + 0.03, color="0.85", zorder=0)
@@ -95,11 +99,13 @@ def velocity_figure(
         if col != "velocity_raw":
             others.append(e)
     limit = 1.15 * max(float(np.max(np.abs(np.concatenate(others)))), 1e-6)
-    raw_rms = float(np.sqrt(np.mean((f[f"velocity_raw.m{motor}"].to_numpy() - true) ** 2)))
+    raw_err = f[f"velocity_raw.m{motor}"].to_numpy() - true
+    raw_rms = float(np.sqrt(np.mean(raw_err**2)))
+    clipped = ", clipped to the axis" if np.max(np.abs(raw_err)) > limit else ""
     err_ax.set_ylim(-limit, limit)
     err_ax.axhline(0.0, color="k", lw=0.6)
     err_ax.set(xlabel="time [s]", ylabel="estimate − true [rad/s]")
-    err_ax.set_title(f"Velocity error of each estimate (raw: RMS {raw_rms:.3g} rad/s, clipped to the axis)",
+    err_ax.set_title(f"Velocity error of each estimate (raw: RMS {raw_rms:.3g} rad/s{clipped})",
                      fontsize=9)  # fmt: skip
     err_ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -172,7 +178,7 @@ def load_figure(folder: Path, experiments: list[str], variants: tuple[str, ...],
             lw = 2.0 if v == "model-correction" else 1.0
             ax.semilogy(frame["t"].to_numpy()[:n], 1e3 * np.maximum(dev, 1e-9), color=VARIANT_COLOURS.get(v),
                         lw=lw, label=v)  # fmt: skip
-        ax.axhline(0.1, color="k", ls="--", lw=0.8, label="0.1 mm")
+        ax.axhline(1e3 * SETTLE_BAND_M, color="k", ls="--", lw=0.8, label=f"{1e3 * SETTLE_BAND_M:g} mm")
         ax.set_ylim(1e-4, None)
         ax.set(
             ylabel="deviation [mm]", title=f"Load experiment {name}: wafer deviation from the undisturbed run"
@@ -197,7 +203,8 @@ def wafer_error_figure(frames: dict[str, pd.DataFrame], path: Path) -> None:
             lw=1.2,
             label=name,
         )
-    ax.axhline(0.05, color="k", ls="--", lw=0.8, label="±50 µm")
+    band = 1e3 * MOVE_AND_SETTLE_BAND_M
+    ax.axhline(band, color="k", ls="--", lw=0.8, label=f"±{1e3 * band:g} µm")
     ax.set(xlabel="time [s]", ylabel="wafer position error [mm]", title="Wafer error, all variants")
     ax.set_ylim(1e-4, None)
     ax.grid(alpha=0.3, which="both")

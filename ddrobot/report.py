@@ -17,7 +17,7 @@ from typing import Any
 from ddrobot.atomic import atomic_write_text
 from ddrobot.claims import PLACE_KEYS, PLACE_LABELS, PLACES, THRESHOLDS, evaluate_claims, headline
 from ddrobot.kinematics import MID_STROKE_RADIUS
-from ddrobot.metrics import ESTIMATES, RIGID_BAND_HZ
+from ddrobot.metrics import ESTIMATES, MOVE_AND_SETTLE_BAND_M, RIGID_BAND_HZ, SETTLE_BAND_M
 from ddrobot.results import read_scenario
 
 CSS = """
@@ -131,12 +131,12 @@ def _claim_lines(claims: dict[str, Any], variants: dict[str, Any]) -> str:
         vs = claims["vibration_suppression"]
         st = vs["settling_time_s"]
         items.append(
-            "Less residual vibration than conventional after the move (wafer distance to the target, "
+            "No more residual vibration than conventional after the move (wafer distance to the target, "
             f"RMS after the move): conventional / model correction {_fmt(vs['post_move_rms_ratio'])} (peak "
-            f"{_fmt(vs['post_move_peak_ratio'])}; threshold &gt; {vs['threshold']:g}, assumed: the paper "
-            "gives "
-            f"no number), and settling into 0.1 mm no later ({_fmt(st['model-correction'], 1e3)} ms vs "
-            f"{_fmt(st['conventional'], 1e3)} ms after the move): {_verdict(vs['holds'])}"
+            f"{_fmt(vs['post_move_peak_ratio'])}; threshold ≥ {vs['threshold']:g}, assumed: the paper gives "
+            f"no number), and settling into {1e3 * SETTLE_BAND_M:g} mm no later "
+            f"({_fmt(st['model-correction'], 1e3)} ms vs {_fmt(st['conventional'], 1e3)} ms after the move): "
+            f"{_verdict(vs['holds'])}"
         )
     if "load_disturbance" in claims:
         ld = claims["load_disturbance"]
@@ -172,7 +172,8 @@ def _variant_table(variants: dict[str, dict[str, Any]]) -> str:
     ]  # fmt: skip
     return _table(
         ["variant", "rotor tracking RMS [mrad]", "rotor tracking peak [mrad]", "link tracking RMS [mrad]",
-         "wafer error RMS [mm]", "wafer error peak [mm]", "settling (0.1 mm) [ms]", "move+settle (50 µm) [s]",
+         "wafer error RMS [mm]", "wafer error peak [mm]", f"settling ({1e3 * SETTLE_BAND_M:g} mm) [ms]",
+         f"move+settle ({1e6 * MOVE_AND_SETTLE_BAND_M:g} µm) [s]",
          "peak twist [mrad]", "RMS torque [N m]", "peak wafer acc. [m/s²]", "diverged"],
         rows,
     )  # fmt: skip
@@ -387,11 +388,13 @@ def _estimator_section(est: dict[str, Any] | None, figure: str | None, folder: P
 def _load_section(load: dict[str, Any] | None, figure: str | None, folder: Path) -> str:
     if not load:
         return ""
+    first = next(iter(next(iter(load["experiments"].values()))["variants"].values()))
+    band = first.get("band_m", SETTLE_BAND_M)
     parts = [
         "<p>A link-side load torque added to the paper's move (plant.disturbance); the paper names "
         "load-torque variation among the disturbances but gives no values, so these are assumed. Deviation: "
-        f"{html.escape(load['deviation'])}. Recovery: time from the onset until the deviation stays within "
-        "0.1 mm.</p>"
+        f"{html.escape(load['deviation'])}. Recovery: time from the onset of a step until the deviation "
+        f"stays within {1e3 * band:g} mm.</p>"
     ]
     for name, exp in load["experiments"].items():
         ov = {k.split(".")[-1]: v for k, v in exp["overrides"].items()}

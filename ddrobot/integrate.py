@@ -9,8 +9,10 @@ divergence, so every run ends after a bounded number of evaluations per servo pe
 
 from __future__ import annotations
 
+import signal
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import numpy as np
 from scipy.integrate import ode, solve_ivp
@@ -32,6 +34,22 @@ Rhs = Callable[[float, np.ndarray, np.ndarray], np.ndarray]
 
 class IntegrationError(RuntimeError):
     """The integrator could not advance (the state is diverging or the problem is too stiff)."""
+
+
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM wait while a Fortran solver runs (at most ``max_evaluations`` right-hand
+    sides): Python handlers run between its callbacks otherwise, and their exceptions must not
+    reach it. The held signal arrives as soon as the solver returns."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 class Stepper:
@@ -70,10 +88,23 @@ class Stepper:
         self._rhs = rhs
         self._u = np.zeros(0)
         self._ode = None
+        self._raised: BaseException | None = None
         if method.startswith("ode:"):
             nsteps = max(1, max_evaluations // _ODE_EVALUATIONS_PER_STEP[method])
-            self._ode = ode(lambda t, y: self._counted(t, y, self._u))
+            self._ode = ode(self._ode_rhs)
             self._ode.set_integrator(method[4:], rtol=rtol, atol=atol, nsteps=nsteps)
+
+    def _ode_rhs(self, t: float, y: np.ndarray) -> np.ndarray:
+        """The right-hand side as scipy's Fortran ``ode`` methods call it. An exception must never
+        reach them (it crashes the interpreter or leaves the solver looping): it is kept, NaN makes
+        the solver give up within ``nsteps``, and :meth:`step` raises it once the solver returns."""
+        if self._raised is not None:
+            return np.full_like(y, np.nan)
+        try:
+            return self._counted(t, y, self._u)
+        except BaseException as exc:  # re-raised by step()
+            self._raised = exc
+            return np.full_like(y, np.nan)
 
     def _counted(self, t: float, y: np.ndarray, u: np.ndarray) -> np.ndarray:
         self.evaluations += 1
@@ -97,9 +128,13 @@ class Stepper:
         if self._ode is not None:
             self._u = u
             self._ode.set_initial_value(y, t)
-            with warnings.catch_warnings():
+            self._raised = None
+            with warnings.catch_warnings(), _signals_held():
                 warnings.simplefilter("ignore")  # "larger nsteps is needed": raised below instead
                 y1 = self._ode.integrate(t + dt)
+            if self._raised is not None:
+                raised, self._raised = self._raised, None
+                raise raised
             if not self._ode.successful():
                 raise IntegrationError(
                     f"{self.method} failed at t = {t:.6f} s after {self._in_step} right-hand-side "

@@ -142,6 +142,12 @@ RANGES: dict[str, Range] = {
     "sim.max_velocity": _pos("rad/s"),
     "sim.max_twist": _pos("rad"),
 }
+# Keys holding one value per motor (a list); every other key holds one number.
+PER_MOTOR = (
+    "robot.rotor_inertia", "plant.flex.stiffness", "plant.friction.coulomb", "plant.friction.viscous",
+    "plant.ripple.amplitude", "plant.disturbance.load_torque", "plant.disturbance.sine_amplitude",
+    "plant.torque_limit",
+)  # fmt: skip
 # Radii are checked against the workspace of the arm (see check_workspace), not a fixed range.
 RADII = ("trajectory.r_start", "trajectory.r_end", "trajectory.radius")
 # Frequencies the servo discretizes (bilinear transform) or samples: below rate_hz / 2.
@@ -183,7 +189,7 @@ def _nyquist_note(key: str, scenario: dict[str, Any]) -> str:
 def check_value(key: str, value: Any, scenario: dict[str, Any]) -> None:
     """InputError unless ``value`` (a number or a per-motor list) is inside the range of ``key``."""
     rng = allowed(key, scenario)
-    values = value if isinstance(value, list) else [value]
+    values = value if isinstance(value, list) and key in PER_MOTOR else [value]
     if not all(rng.contains(v) for v in values):
         text = rng.text(each=isinstance(value, list), high_note=_nyquist_note(key, scenario))
         if any(isinstance(v, float) and not math.isfinite(v) for v in values):

@@ -201,10 +201,13 @@ def resolve(
         _merge(scenario, layer, ())
     urdf = scenario["robot"]["urdf"]
     if urdf:
-        p = Path(urdf).expanduser()
-        if not p.is_absolute() and base_dir is not None:
-            p = Path(base_dir) / p
-        scenario["robot"]["urdf"] = str(p.resolve())
+        try:
+            p = Path(urdf).expanduser()
+            if not p.is_absolute() and base_dir is not None:
+                p = Path(base_dir) / p
+            scenario["robot"]["urdf"] = str(p.resolve())
+        except (OSError, RuntimeError, ValueError) as exc:  # a NUL byte, an unknown ~user, a loop
+            raise InputError(f"robot.urdf: {urdf!r} is not allowed; not a usable path ({exc})") from None
     else:
         scenario["robot"]["urdf"] = str(BUNDLED_URDF)
     feedback = scenario["controller"]["feedback"]

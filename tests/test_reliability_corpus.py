@@ -131,6 +131,7 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
     "duration-zero": (_sim("trajectory.duration_s=0"), ("trajectory.duration_s", "> 0")),
     "settle-negative": (_sim("trajectory.settle_s=-1"), ("trajectory.settle_s", "≥ 0 s")),
     "settle-string": (_sim("trajectory.settle_s=soon"), ("trajectory.settle_s", "'soon'")),
+    "settle-list": (_sim("trajectory.settle_s=[]"), ("trajectory.settle_s", "[]")),
     "r-end-outside-workspace": (_sim("trajectory.r_end=0.9"), ("trajectory.r_end", "r = 0.9 m", "workspace")),
     "r-start-outside-workspace": (_sim("trajectory.r_start=-1"), ("trajectory.r_start", "workspace")),
     "kind-unknown": (_sim('trajectory.kind="spiral"'), ("trajectory.kind", "radial, rotational, sequence")),
@@ -176,6 +177,7 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
     "urdf-unequal-links": (_sim('robot.urdf="{d}/unequal.urdf"'), ("robot.urdf", "equal link lengths")),
     "urdf-workspace-misses-mid-stroke": (_sim('robot.urdf="{d}/short.urdf"'), ("robot.urdf", "mid-stroke")),
     "urdf-a-folder": (_sim('robot.urdf="{d}"'), ("robot.urdf", "not a file")),
+    "urdf-nul-byte": (_sim('robot.urdf="a\\u0000b"'), ("robot.urdf", "not a usable path")),
     "info-urdf-malformed": (["info", "--urdf", "{d}/malformed.urdf"], ("malformed XML",)),
     "info-theta": (["info", "--theta", "1,x"], ("--theta",)),
     # scenario files
@@ -224,8 +226,8 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
 }
 # Run again as real processes: one or more of every kind of input.
 SUBPROCESS = (
-    "observer-above-nyquist-1MHz", "urdf-malformed", "scenario-malformed", "out-under-proc",
-    "sweep-at-nyquist", "play-corrupt-parquet",
+    "observer-above-nyquist-1MHz", "urdf-malformed", "out-under-proc", "sweep-at-nyquist",
+    "play-corrupt-parquet",
 )  # fmt: skip
 
 

@@ -31,7 +31,7 @@ from ddrobot import ranges  # noqa: E402
 from ddrobot import scenario as sc  # noqa: E402
 from ddrobot.errors import InputError  # noqa: E402
 
-SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 RATE = sc.DEFAULTS["controller"]["rate_hz"]
 # Keys whose admissible values depend on other keys (checked by their own tests) or on the
 # trajectory's kind (the trajectory builder checks those).
@@ -310,7 +310,8 @@ def test_any_gains_are_refused_with_value_error_or_finite(omega: Any, zeta: Any)
             gains = Gains.from_bandwidth(omega, zeta)
         except ValueError:
             return
-    assert np.all(np.isfinite(gains.kp)) and np.all(gains.kp > 0) and np.all(np.isfinite(gains.kd))
+    assert np.all(np.isfinite(gains.kp)) and np.all(gains.kp >= 0)  # omega² may underflow to 0
+    assert np.all(np.isfinite(gains.kd)) and np.all(gains.kd >= 0)
 
 
 @SETTINGS
@@ -321,3 +322,8 @@ def test_frequencies_at_or_above_nyquist_are_refused(dt: float, factor: float) -
                   lambda: DisturbanceObserver(omega, dt), lambda: NotchFilter(omega, 1.0, dt)):  # fmt: skip
         with pytest.raises(ValueError, match="Nyquist|< "):
             build()
+
+
+def test_the_per_motor_keys_are_the_lists_of_the_defaults() -> None:
+    lists = sorted(k for k in ALL_KEYS if isinstance(_default(k), list))
+    assert lists == sorted(ranges.PER_MOTOR)

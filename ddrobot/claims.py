@@ -1,4 +1,4 @@
-"""The paper's claims evaluated from run metrics (DESIGN §5).
+"""The paper's claims evaluated from run metrics (docs/experiment.md).
 
 One function, :func:`evaluate_claims`, used by ``ddrobot reproduce`` on the fresh runs and by the
 report on ``metrics.json``, so the report can never disagree with the data. Every claim carries

@@ -1,4 +1,4 @@
-"""Flexible-mode augmentation: a two-inertia drive per motor (DESIGN.md §3a).
+"""Flexible-mode augmentation: a two-inertia drive per motor (docs/plant.md).
 
 Motor i's rotor (inertia J_i, read by the encoder) is joined to the link side (the rigid arm in
 motor coordinates, without rotors) by a torsional spring K_i and damper c_i. The controller never

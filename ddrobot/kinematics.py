@@ -1,4 +1,4 @@
-"""Radial-arm kinematics of the belt-driven wafer handler (DESIGN.md §1).
+"""Radial-arm kinematics of the belt-driven wafer handler (docs/model.md).
 
 With motor angles θ = (θ1, θ2), β = (θ1 − θ2)/2 and arm direction Tθ = (θ1 + θ2)/2, the wafer
 centre sits at radial position r = (L1 + L2)·cos β + L3 (for L1 = L2) along the direction Tθ.

@@ -1,4 +1,4 @@
-"""Figures of merit of one run (DESIGN.md §6b; the issue's list of metrics).
+"""Figures of merit of one run (docs/results.md; the issue's list of metrics).
 
 Per-motor metrics are lists [m1, m2]; an undefined metric (a wafer that never settles) is None.
 """

@@ -139,7 +139,7 @@ class RobotModel:
             Accepted for API symmetry with Pinocchio; meshes are not needed for dynamics.
         urdf_xml : str, optional
             The URDF text itself (``path`` then only names it): workers on other machines
-            rebuild models from text, never from a pickled mimic model (DESIGN §2).
+            rebuild models from text, never from a pickled mimic model (docs/model.md).
         """
         if urdf_xml is None:
             xml, p = read_urdf_text(path)

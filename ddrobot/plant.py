@@ -1,4 +1,4 @@
-"""The plant: the truth the controller does not know (DESIGN.md §3).
+"""The plant: the truth the controller does not know (docs/plant.md).
 
 A rigid arm (a RobotModel, possibly with parameters the controller's model lacks), optionally
 augmented by a flexible drive per motor, with rotor-side friction and torque ripple, a load-torque

@@ -1,6 +1,6 @@
 """``ddrobot reproduce``: the paper's experiment, every feedback variant, claims, figures, report.
 
-The claims (DESIGN §5) are computed from the variants' metrics by
+The claims (docs/experiment.md) are computed from the variants' metrics by
 :func:`ddrobot.claims.evaluate_claims`, the same function the report uses on ``metrics.json``, so
 the report can never disagree with the data. Beside the paper's protocol (the same gains and
 filter for every loop) the job runs a robustness grid, a fair comparison (every loop at its own

@@ -1,6 +1,6 @@
 """Run several scenarios in parallel worker processes (the reproduce job's engine).
 
-Workers receive plain scenario dicts (never Pinocchio models, DESIGN §2) and rebuild everything.
+Workers receive plain scenario dicts (never Pinocchio models, docs/model.md) and rebuild everything.
 """
 
 from __future__ import annotations

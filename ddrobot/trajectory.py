@@ -1,4 +1,5 @@
-"""Reference trajectories of the wafer and their motor-space references (DESIGN.md §1, §5, §6a).
+"""Reference trajectories of the wafer and their motor-space references (docs/model.md,
+docs/experiment.md, experiments/paper_radial_move.toml).
 
 A move is a path of the wafer in the arm's radial coordinates — radial position r (m) along the
 arm direction d = Tθ (rad) — timed by a normalized 1-D profile s(t) that rises from 0 to 1 and is
@@ -644,7 +645,7 @@ def _sequence(top: _Table) -> Sequence:
 
 
 def build_move(settings: Mapping[str, Any]) -> Move:
-    """The move a scenario's ``trajectory`` table describes (DESIGN.md §6a).
+    """The move a scenario's ``trajectory`` table describes (experiments/paper_radial_move.toml).
 
     Keys: ``kind`` (radial, rotational, sequence; default radial), ``profile`` (minimum-jerk,
     s-curve; default minimum-jerk), ``duration_s`` (s, default 1.0; minimum-jerk), ``v_max``,

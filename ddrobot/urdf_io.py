@@ -2,7 +2,7 @@
 
 Pinocchio loads inertias it should reject and yourdfpy writes files urdfdom half-reads, so every
 URDF passes through here: parsed with the standard library, checked, and (for payload studies)
-rewritten through yourdfpy with the repairs DESIGN.md §2 lists.
+rewritten through yourdfpy with the repairs docs/model.md lists.
 """
 
 from __future__ import annotations

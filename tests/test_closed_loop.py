@@ -1,5 +1,6 @@
-"""The closed loop (DESIGN §3, §4, §5): integration convergence, the zero-order-hold error of a perfect
-model, the paper's protocol and divergence detection.
+"""The closed loop (docs/plant.md, docs/controller.md, docs/experiment.md): integration
+convergence, the zero-order-hold error of a perfect model, the paper's protocol and divergence
+detection.
 
 References are independent of ``simulate``: a servo loop written here (the library's blocks, the
 plant integrated by scipy's solve_ivp at tight tolerance), and a first-order closed form of the
@@ -205,7 +206,7 @@ def test_model_correction_is_an_order_of_magnitude_better(paper_runs):
 
 
 def test_synthetic_velocity_is_the_best_estimate(paper_runs):
-    """Figs. 4-5: the synthetic velocity has the smallest RMS error (DESIGN §3a numbers)."""
+    """Figs. 4-5: the synthetic velocity has the smallest RMS error (docs/plant.md numbers)."""
     v = paper_runs["model-correction"].metrics["velocity_error_rms"]
     for name in ("raw", "filtered", "observed"):
         assert np.all(np.array(v["synthetic"]) < np.array(v[name])), (name, v)
@@ -216,7 +217,7 @@ def test_synthetic_velocity_is_the_best_estimate(paper_runs):
     "overrides",
     [
         # raw velocity feedback with no torque limit to hide it: the ~330 Hz resonance behind the
-        # tiny rotor inertia makes the loop unstable at once (DESIGN §3a)
+        # tiny rotor inertia makes the loop unstable at once (docs/plant.md)
         {"controller.feedback": "raw", "plant.torque_limit": [1e4, 1e4]},
         # a stable loop with an absurdly low velocity bound: the move itself trips it
         {"sim.max_velocity": 0.5},

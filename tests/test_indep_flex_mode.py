@@ -20,7 +20,7 @@ from ddrobot import scenario as sc
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.simulation import build_plant
 
-F_MODE = 22.0  # Hz, plant.flex.frequency_hz default (DESIGN §3a)
+F_MODE = 22.0  # Hz, plant.flex.frequency_hz default (docs/plant.md)
 ZETA = 0.02  # plant.flex.damping default
 
 

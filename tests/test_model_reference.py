@@ -1,4 +1,4 @@
-"""Independent closed-form reference for the ddrobot arm (DESIGN §1).
+"""Independent closed-form reference for the ddrobot arm (docs/model.md).
 
 Everything below is derived by hand from Table I and the kinematic layout; nothing is computed
 with the code under test except the quantities being checked.
@@ -35,7 +35,7 @@ import pytest
 from ddrobot import Payload, RobotModel
 from ddrobot.errors import InputError
 
-# ---------------------------------------------------------------- Table I (DESIGN §1)
+# ---------------------------------------------------------------- Table I (docs/model.md)
 L1, L2, L3 = 0.25, 0.25, 0.36
 M1, M2, M3 = 2.32, 1.69, 2.73
 LC1, LC2, LC3 = 0.125, 0.125, 0.18

@@ -1,4 +1,4 @@
-"""Physics of the plant (DESIGN §3, §3a): energy, the flexible modes, disturbances, current-loop lag.
+"""Physics of the plant (docs/plant.md): energy, the flexible modes, disturbances, current-loop lag.
 
 References are never produced by the code under test: energies are computed here from
 ``mass_matrix``; the link-side mass matrix at mid-stroke is rebuilt by hand from Table I (the same
@@ -20,10 +20,10 @@ from ddrobot.flex import FlexibleDrive
 from ddrobot.plant import Friction, LoadDisturbance, Plant, PlantParams, Ripple
 
 HZ = 2 * np.pi
-R_MID = 0.45  # m, mid-stroke where the 22 Hz mode is set (DESIGN §3a)
+R_MID = 0.45  # m, mid-stroke where the 22 Hz mode is set (docs/plant.md)
 F_LOCKED = 22.0  # Hz, Table I "lowest interfering natural frequency"
 
-# Table I (DESIGN §1), for the hand calculation of the link side
+# Table I (docs/model.md), for the hand calculation of the link side
 L1, L2, L3 = 0.25, 0.25, 0.36
 M1, M2, M3 = 2.32, 1.69, 2.73
 LC1, LC2, LC3 = 0.125, 0.125, 0.18
@@ -170,7 +170,7 @@ def test_hand_calc_link_mass_matches_model(link, theta_mid):
 
 
 def test_stiffness_and_modes_at_mid_stroke(drive):
-    """DESIGN §3a: K ≈ 1.08e4, 7.39e3 N m/rad; locked modes 22.0, 40.4 Hz; free ≈ 330, 455 Hz."""
+    """docs/plant.md: K ≈ 1.08e4, 7.39e3 N m/rad; locked modes 22.0, 40.4 Hz; free ≈ 330, 455 Hz."""
     m = hand_link_mass(hand_theta(R_MID))
     unit = np.diag(m)
     lam_min = np.min(np.linalg.eigvals(np.linalg.solve(m, np.diag(unit))).real)

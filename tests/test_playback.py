@@ -40,7 +40,7 @@ from ddrobot.simulation import simulate
 
 SHORT = {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.2}
 DURATION = 0.7  # s of simulated motion in the SHORT runs
-T = np.array([[1.0, 0.0], [-1.0, 1.0]])  # q = T θ for the belt-driven arm (DESIGN §2)
+T = np.array([[1.0, 0.0], [-1.0, 1.0]])  # q = T θ for the belt-driven arm (docs/model.md)
 CHROMIUM = shutil.which("chromium")
 
 

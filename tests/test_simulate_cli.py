@@ -1,4 +1,4 @@
-"""``ddrobot simulate`` as a user runs it (DESIGN §6b, §7): result folders, reruns, bad input."""
+"""``ddrobot simulate`` as a user runs it (docs/results.md, README.md): result folders, reruns, bad input."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from ddrobot.scenario import FEEDBACK_VARIANTS
 
 SHORT = ["--set", "trajectory.duration_s=0.6", "--set", "trajectory.settle_s=0.2"]
-# raw feedback sits in a saturated limit cycle (the 330 Hz resonance, DESIGN §3a): slow to integrate
+# raw feedback sits in a saturated limit cycle (the 330 Hz resonance, docs/plant.md): slow to integrate
 RAW_SHORT = ["--set", "trajectory.duration_s=0.3", "--set", "trajectory.settle_s=0.1"]
 PER_MOTOR = (
     "tracking_error_rms",

@@ -233,7 +233,7 @@ def test_paper_move_mid_stroke_angles_and_peak_acceleration(arm: RadialArm) -> N
     move = build_move({})
     assert move == _paper_move() and move.duration == 1.0
     ref = move.sample(np.linspace(0.0, 1.0, 200_001), arm)
-    # DESIGN.md §1: at r = 0.45 m, direction 0, θ = (1.390, −1.390) rad
+    # docs/model.md: at r = 0.45 m, direction 0, θ = (1.390, −1.390) rad
     np.testing.assert_allclose(ref.theta[100_000], [1.390, -1.390], atol=5e-4)
     peak = np.max(np.linalg.norm(ref.wafer_acceleration, axis=1))
     assert peak == pytest.approx(10 / math.sqrt(3) * 0.5 / 1.0**2, rel=1e-8)

@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  Direct-drive vacuum wafer-handling robot: paper Table I, read as ../shared/DESIGN.md sections 1-2.
+  Direct-drive vacuum wafer-handling robot: paper Table I, read as docs/model.md.
   Planar SCARA-type arm in the horizontal plane; two coaxial direct-drive motors at the base.
   ASSUMED layout (the paper does not settle it): motor 1 turns the upper arm (absolute angle
   theta1), motor 2 turns the forearm through a 1:1 belt inside the upper arm (absolute angle
@@ -100,7 +100,7 @@
   </link>
 
   <!-- Joint 3: the wrist, kept radial by a belt: absolute angle (theta1 + theta2)/2, i.e. the
-       relative wrist angle is -0.5 times the elbow angle (ASSUMED belt layout, DESIGN section 1).
+       relative wrist angle is -0.5 times the elbow angle (ASSUMED belt layout, docs/model.md).
        Limits follow from the elbow's: [0.005, pi - 0.005] rad. -->
   <joint name="wrist" type="revolute">
     <parent link="forearm"/>

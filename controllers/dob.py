@@ -21,8 +21,10 @@ class DisturbanceObserver:
 
     i.e. ``d_hat = Q(s) (s dtheta_s - v_prev)`` with ``Q(s) = wq / (s + wq)``, discretized by the
     bilinear transform as a 1-state system with inputs [dtheta_s, v_prev] and output d_hat.
-    Keep ``bandwidth`` below ``2 zc wc`` of the corrector filter when the filtered velocity is fed
-    back, or that loop goes unstable.
+    ``2 zc wc`` of the corrector filter is no stability bound: with the filtered velocity fed back
+    (the conventional loop), PD 8 Hz and a 20 Hz filter (2 zc wc = 28 Hz), the linearized loop is
+    already unstable from a bandwidth of about 4.9 Hz (a 15.5 Hz mode). Check the closed-loop poles
+    (``ddrobot analyze``) for the gains and filter in use.
 
     Parameters
     ----------

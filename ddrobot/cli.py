@@ -1,4 +1,4 @@
-"""The ``ddrobot`` command line (DESIGN.md §7). User mistakes: one line on stderr, exit code 2.
+"""The ``ddrobot`` command line (README.md). User mistakes: one line on stderr, exit code 2.
 
 SIGINT (Ctrl-C) and SIGTERM stop a command with exit code 130 and 143 (128 + the signal): files
 are written atomically, so nothing left behind looks complete, and a rerun of a sweep resumes. A

@@ -11,7 +11,7 @@ The motion is published as a Meshcat animation (play, pause and scrub in the bro
 "Animations" controls), resampled to ``fps`` frames per second of wall time, each frame showing
 ``speed / fps`` seconds more of simulated time.
 
-Meshcat 0.3.2 traps (DESIGN.md §8): Pinocchio's camera helpers fail, and the browser's orbit
+Meshcat 0.3.2 traps (docs/plant.md): Pinocchio's camera helpers fail, and the browser's orbit
 controls always look at the world origin (a translation of ``/Cameras/default`` moves the camera,
 not what it looks at). The drawing, the grid and the axes are therefore translated so that the
 workspace centre sits at the origin, and the camera is placed by its ``position`` property.

@@ -1,4 +1,4 @@
-"""Result folders (DESIGN.md §6b): metrics.json, timeseries.parquet, scenario.toml.
+"""Result folders (docs/results.md): metrics.json, timeseries.parquet, scenario.toml.
 
 Every file is written to a temporary name and renamed; ``metrics.json`` (the file that marks a
 folder as a result) is written last, so an interrupted run never leaves a folder that looks
@@ -33,7 +33,7 @@ def _json_default(obj: Any) -> Any:
 
 
 def write_json(path: Path, data: Any) -> None:
-    """Atomic JSON write; NaN is never written (null instead, DESIGN §6b)."""
+    """Atomic JSON write; NaN is never written (null instead, docs/results.md)."""
     text = json.dumps(data, indent=2, default=_json_default, allow_nan=False)
     atomic_write(path, lambda p: p.write_text(text + "\n"))
 

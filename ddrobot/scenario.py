@@ -1,4 +1,4 @@
-"""Scenarios: one TOML file, overridable by ``--set section.key=value`` (DESIGN.md §6, §6a).
+"""Scenarios: one TOML file, overridable by ``--set section.key=value`` (CONTRIBUTING.md, experiments/paper_radial_move.toml).
 
 A scenario is plain nested data (dicts, lists, numbers, strings), so it can be saved with every
 result, hashed, copied and sent to a worker. Frequencies are in Hz here (``*_hz``); the Python
@@ -28,7 +28,7 @@ EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 PAPER_SCENARIO = EXPERIMENTS / "paper_radial_move.toml"
 
 
-# The defaults are the paper's experiment as DESIGN.md §3a/§6a read it.
+# The defaults are the paper's experiment as docs/plant.md, experiments/paper_radial_move.toml read it.
 DEFAULTS: dict[str, Any] = {
     "robot": {
         "urdf": "",  # "" = the bundled wafer handler

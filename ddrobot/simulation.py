@@ -328,7 +328,7 @@ def _run_loop(
     y = plant.initial_state(ref.theta[0])
     rng = encoder.rng()
     theta_enc = encoder.read(plant.rotor_angle(y), rng)
-    state = servo.reset(theta_enc)  # the estimators start from the first reading (DESIGN §4)
+    state = servo.reset(theta_enc)  # the estimators start from the first reading (docs/controller.md)
     pending: deque[np.ndarray] = deque(np.zeros(n) for _ in range(delay))
     bar = _progress(n_ticks, progress)
     accel = slice(3 * n, 4 * n) if plant.flex is not None else slice(n, 2 * n)

@@ -1,4 +1,4 @@
-"""Parameter sweeps on Dask: ``ddrobot sweep SPEC --out DIR`` and a notebook API (DESIGN.md §6b, §7, §8).
+"""Parameter sweeps on Dask: ``ddrobot sweep SPEC --out DIR`` and a notebook API (docs/results.md, README.md, docs/plant.md).
 
 Sweep spec (TOML)
 -----------------
@@ -21,20 +21,20 @@ Sweep spec (TOML)
     variants = ["controller.feedback"]        # axes drawn as separate lines/panels (default: the
                                               # non-numeric axes); the rest are the plot's parameters
 
-Keys are scenario keys (DESIGN §6a). Every case is resolved and checked before anything runs.
+Keys are scenario keys (experiments/paper_radial_move.toml). Every case is resolved and checked before anything runs.
 
 Output folder
 -------------
 ``DIR/spec.toml``: the resolved spec (its base inlined; a valid spec giving the same case ids).
 ``DIR/results/<case id>.parquet``: one row per finished case, written atomically as cases finish:
 ``case_id`` (hash of the resolved scenario), one column per swept key, ``status`` (ok, diverged,
-failed), ``message``, ``wall_time_s`` (s), then every metric flattened (DESIGN §6b). An interrupt
+failed), ``message``, ``wall_time_s`` (s), then every metric flattened (docs/results.md). An interrupt
 loses at most the cases in flight. A rerun skips the cases that finished ``ok`` or ``diverged`` and
 runs the rest (failed cases are retried); ``force=True`` reruns every case (after a code change: a
 case id hashes the scenario, not the code). ``DIR/summary.html``: plots and the best cases.
 
 Workers receive plain data only: the resolved scenario and the URDF text, and rebuild the models
-(a pickled mimic Pinocchio model crashes, DESIGN §2). Dask is imported only when a sweep runs.
+(a pickled mimic Pinocchio model crashes, docs/model.md). Dask is imported only when a sweep runs.
 """
 
 from __future__ import annotations
@@ -256,7 +256,7 @@ def load_spec(spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec) -> Swee
 
 # ----------------------------------------------------------------------------------- one case (worker)
 def flatten_metrics(metrics: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Metrics as table columns (DESIGN §6b): nested keys joined by dots, per-motor lists as .m1, .m2.
+    """Metrics as table columns (docs/results.md): nested keys joined by dots, per-motor lists as .m1, .m2.
 
     Lists of modes (``natural_frequencies_hz``) become .mode1, .mode2; null becomes NaN.
     """

@@ -215,23 +215,25 @@ def test_interrupted_sweep_resumes_without_duplicates(cli, tmp_path: Path) -> No
     assert (table["status"] == "ok").all()
 
 
-def test_diverged_and_failed_cases_are_recorded(cluster: str, tmp_path: Path) -> None:
-    """A diverging case and a raising case get their status and message; the others still run."""
+def test_diverged_cases_are_recorded_and_bad_values_refused_up_front(cluster: str, tmp_path: Path) -> None:
+    """A diverging case and a scipy run that gives up get their status and message; the others
+    still run. A value outside its range stops the sweep before any case runs. (A case that raises
+    on the worker becomes a "failed" row: tests/test_reliability_runs.py.)"""
     spec = {"set": SHORT, "zip": {"sim.max_velocity": [100.0, 0.2, 100.0],
-                                  "plant.friction.smoothing": [0.05, 0.05, -1.0]}}  # fmt: skip
+                                  "sim.integrator": ["rk4", "rk4", "RK45"],
+                                  "plant.current_loop_lag_s": [0.0, 0.0, 1e-9]}}  # fmt: skip
     out = tmp_path / "sweep"
     run = sweep.execute(spec, out, scheduler=cluster, progress=False)
-    assert list(run.table["status"]) == ["ok", "diverged", "failed"]
-    diverged, failed = run.table.iloc[1], run.table.iloc[2]
-    assert diverged["message"].startswith("diverged at") and bool(diverged["diverged"])
-    assert "plant.friction.smoothing" in failed["message"] and "InputError" in failed["message"]
-    assert np.isnan(failed["tracking_error_rms.m1"])
-    assert run.table["tracking_error_rms.m1"].notna().sum() == 2
-    html = (out / "summary.html").read_text()
-    assert "did not finish ok" in html and "plant.friction.smoothing" in html
-    # a rerun retries the failed case only
+    assert list(run.table["status"]) == ["ok", "diverged", "diverged"]
+    assert all(m.startswith("diverged at") for m in run.table["message"].iloc[1:])
+    assert run.table["tracking_error_rms.m1"].notna().all()
+    assert "did not finish ok" in (out / "summary.html").read_text()
     again = sweep.execute(spec, out, scheduler=cluster, progress=False)
-    assert (again.ran, again.skipped) == (1, 2) and len(again.table) == 3
+    assert (again.ran, again.skipped) == (0, 3) and len(again.table) == 3
+    bad = {"set": SHORT, "zip": {"plant.friction.smoothing": [0.05, -1.0]}}
+    with pytest.raises(InputError, match="plant.friction.smoothing"):
+        sweep.execute(bad, tmp_path / "bad", scheduler=cluster, progress=False)
+    assert not (tmp_path / "bad" / "results").exists()
 
 
 def test_payload_sweep_physics(cluster: str, tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""Scenarios: one TOML file, overridable by ``--set section.key=value`` (CONTRIBUTING.md, experiments/paper_radial_move.toml).
+"""Scenarios: one TOML file, overridable by ``--set section.key=value``
+(experiments/paper_radial_move.toml documents every key).
 
 A scenario is plain nested data (dicts, lists, numbers, strings), so it can be saved with every
 result, hashed, copied and sent to a worker. Frequencies are in Hz here (``*_hz``); the Python

@@ -1,4 +1,4 @@
-"""Parameter sweeps on Dask: ``ddrobot sweep SPEC --out DIR`` and a notebook API (docs/results.md, README.md, docs/plant.md).
+"""Parameter sweeps on Dask: ``ddrobot sweep SPEC --out DIR`` and a notebook API (docs/results.md).
 
 Sweep spec (TOML)
 -----------------
@@ -21,7 +21,8 @@ Sweep spec (TOML)
     variants = ["controller.feedback"]        # axes drawn as separate lines/panels (default: the
                                               # non-numeric axes); the rest are the plot's parameters
 
-Keys are scenario keys (experiments/paper_radial_move.toml). Every case is resolved and checked before anything runs.
+Keys are scenario keys (experiments/paper_radial_move.toml). Every case is resolved and checked
+before anything runs.
 
 Output folder
 -------------

@@ -213,7 +213,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
-    from ddrobot import playback, sweep
+    from ddrobot import playback, replay, sweep
 
     parser = _Parser(prog="ddrobot", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -268,9 +268,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(func=_cmd_bench)
 
     # Commands defined in their own modules: each module's add_cli(sub) adds its subparser.
-    # (play: ddrobot.playback; sweep: ddrobot.sweep)
+    # (play: ddrobot.playback; sweep: ddrobot.sweep; replay: ddrobot.replay)
     playback.add_cli(sub)
     sweep.add_cli(sub)
+    replay.add_cli(sub)
     return parser
 
 

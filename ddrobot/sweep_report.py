@@ -27,7 +27,8 @@ if TYPE_CHECKING:
     from ddrobot.sweep import Axis, SweepSpec
 
 VARIANT = "variant"  # the column holding each row's variant label
-LOG_SPAN = 20.0  # a metric spanning more than this factor is drawn on a log scale
+LOG_SPAN = 20.0  # a metric (or an axis) spanning more than this factor is drawn on a log scale
+PLATEAU_GAIN = 0.10  # a metric "stops improving" where each further step gains less than 10 %
 
 CSS = """body{font-family:sans-serif;max-width:75em;margin:2em auto;color:#222}
 table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}
@@ -90,6 +91,8 @@ def _line_figure(ok: pd.DataFrame, axis: Axis, metric: str) -> Figure:
     ax.set_ylabel(metric)
     if _log_scale(ok[metric]):
         ax.set_yscale("log")
+    if _log_scale(pd.Series([p[0] for p in axis.points], dtype=float)):
+        ax.set_xscale("log")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="small")
     return fig
@@ -160,6 +163,31 @@ def _figures(ok: pd.DataFrame, sweep: SweepSpec, metrics: list[str]) -> list[str
     return [_png(_line_figure(ok, axis, m)) for m in metrics for axis in params]
 
 
+def plateau(values: pd.Series, gain: float = PLATEAU_GAIN) -> Any:
+    """The first parameter value (index, ascending) from which every further step improves (lowers)
+    ``values`` by less than ``gain`` (relative); None if it still improves at the last step."""
+    v = values.sort_index().dropna()
+    if len(v) < 2:
+        return None
+    gains = (v.to_numpy()[:-1] - v.to_numpy()[1:]) / np.abs(v.to_numpy()[:-1])
+    still = np.nonzero(gains >= gain)[0]
+    if len(still) and still[-1] == len(gains) - 1:
+        return None
+    return v.index[still[-1] + 1] if len(still) else v.index[0]
+
+
+def _plateaus(ok: pd.DataFrame, axis: Axis, metrics: list[str]) -> pd.DataFrame:
+    """Per variant and metric: where the metric stops improving along the one parameter axis."""
+    rows = []
+    for variant, group in ok.groupby(VARIANT, sort=False):
+        row = {VARIANT: variant}
+        for metric in metrics:
+            at = plateau(group.groupby(axis.name)[metric].mean())
+            row[metric] = "still improving" if at is None else _fmt(at)
+        rows.append(row)
+    return pd.DataFrame(rows, columns=[VARIANT, *metrics])
+
+
 def _best(ok: pd.DataFrame, sweep: SweepSpec, metrics: list[str]) -> pd.DataFrame:
     """The case with the smallest first metric, per variant."""
     key = metrics[0]
@@ -199,6 +227,14 @@ def render_summary(table: pd.DataFrame, sweep: SweepSpec) -> str:
             "<h2>Figures</h2>",
             *_figures(ok, sweep, metrics),
         ]
+        if len(sweep.parameter_axes) == 1:
+            axis = sweep.parameter_axes[0]
+            parts += [
+                f"<h2>Where each metric stops improving along {html.escape(_axis_label(axis))}</h2>",
+                f"<p>The {html.escape(axis.name)} from which every further step lowers the metric by "
+                f"less than {100 * PLATEAU_GAIN:.0f} %.</p>",
+                _html_table(_plateaus(ok, axis, metrics)),
+            ]
     if len(others):
         parts += ["<h2>Cases that did not finish ok</h2>", _html_table(others)]
     parts += [

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from ddrobot import sweep
@@ -249,3 +250,20 @@ def test_payload_sweep_physics(cluster: str, tmp_path: Path) -> None:
         correction, conventional = error["model-correction"], error["conventional"]
         assert correction.is_monotonic_increasing and correction.iloc[-1] > 1.5 * correction.iloc[0], error
         assert (correction < conventional).all(), error
+
+
+def test_plateau_is_where_each_further_step_gains_less_than_ten_percent() -> None:
+    from ddrobot.sweep_report import plateau
+
+    halving = pd.Series([10.0, 5.0, 2.5, 2.4, 2.39], index=[1, 4, 16, 64, 256])
+    assert plateau(halving) == 16
+    assert plateau(pd.Series([8.0, 4.0, 2.0, 1.0], index=[1, 2, 3, 4])) is None  # still improving
+    assert plateau(pd.Series([1.0, 1.0, 0.99], index=[1, 2, 3])) == 1  # flat from the start
+    assert plateau(pd.Series([3.0, 1.0, 2.0], index=[3, 1, 2])) == 1  # sorted by the parameter first
+
+
+def test_encoder_sweep_spec_resolves() -> None:
+    spec = sweep.load_spec(EXPERIMENTS / "encoder_sweep.toml")
+    cases = spec.cases()
+    assert len(cases) == 15 and [a.name for a in spec.parameter_axes] == ["sensor.counts_per_rev"]
+    assert {c.scenario["sensor"]["counts_per_rev"] for c in cases} == {2**k for k in (14, 16, 18, 20, 22)}

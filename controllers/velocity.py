@@ -8,6 +8,7 @@ a single small matrix product whatever the number of estimators.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -43,12 +44,72 @@ class VelocityEstimates(NamedTuple):
     feedback: np.ndarray
 
 
-def _wiring(width: int, *rows: dict[int, float]) -> np.ndarray:
-    """Matrix of ``len(rows)`` rows over ``width`` signals from {signal index: gain} rows."""
-    matrix = np.zeros((len(rows), width))
+EXTERNAL_SIGNALS = ("theta", "v_prev")
+"""Names of the combined system's inputs: encoder angle and previous-tick commanded acceleration."""
+
+
+class Connection(NamedTuple):
+    """One row of a :class:`ConnectionTable`: what feeds one input of one block (or one output).
+
+    Attributes
+    ----------
+    block : the block's name (``"output"`` for the combined system's outputs).
+    input : the name of the block's input (or of the estimate, for ``"output"`` rows).
+    sources : ``(signal name, gain)`` pairs summed into that input.
+    """
+
+    block: str
+    input: str
+    sources: tuple[tuple[str, float], ...]
+
+    @property
+    def expression(self) -> str:
+        """The sum of sources as text, e.g. ``"raw - x2"``."""
+        terms = []
+        for k, (signal, gain) in enumerate(self.sources):
+            sign = "-" if gain < 0 else "+"
+            magnitude = abs(gain)
+            term = signal if magnitude == 1 else f"{magnitude:g}*{signal}"
+            terms.append(("-" + term if sign == "-" else term) if k == 0 else f"{sign} {term}")
+        return " ".join(terms) if terms else "0"
+
+
+@dataclass(frozen=True)
+class ConnectionTable:
+    """How the estimator's blocks are interconnected; ``print()`` it for a readable table.
+
+    Attributes
+    ----------
+    signals : all signal names in order: the external inputs, then each block's outputs.
+    rows : one :class:`Connection` per block input, then one per output of the combined system.
+    """
+
+    signals: tuple[str, ...]
+    rows: tuple[Connection, ...]
+
+    def __iter__(self) -> Iterator[Connection]:
+        return iter(self.rows)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __str__(self) -> str:
+        header = ("block", "input", "from")
+        cells = [header] + [(row.block, row.input, row.expression) for row in self.rows]
+        widths = [max(len(cell[i]) for cell in cells) for i in range(2)]
+        lines = [f"{a:<{widths[0]}}  {b:<{widths[1]}}  {c}".rstrip() for a, b, c in cells]
+        lines.insert(1, "-" * max(len(line) for line in lines))
+        lines.append(f"signals: {', '.join(self.signals)}")
+        return "\n".join(lines)
+
+
+def _wiring(signals: Sequence[str], *rows: Mapping[str, float]) -> np.ndarray:
+    """Matrix of ``len(rows)`` rows over the named ``signals`` from {signal name: gain} rows."""
+    index = {name: j for j, name in enumerate(signals)}
+    matrix = np.zeros((len(rows), len(signals)))
     for i, row in enumerate(rows):
-        for j, gain in row.items():
-            matrix[i, j] = gain
+        for name, gain in row.items():
+            matrix[i, index[name]] = gain
     return matrix
 
 
@@ -78,7 +139,8 @@ class VelocityEstimator:
         The backward difference giving ``raw``.
     discrete : DiscreteSystem
         All estimators as one system: inputs [theta, v_prev], outputs [raw, filtered, observed,
-        synthetic] (+ [notch] with a notch filter), e.g. for frequency-domain analysis.
+        synthetic] (+ [notch] with a notch filter), e.g. for frequency-domain analysis; its
+        wiring by signal name is :meth:`connection_table`.
     """
 
     observer: StateObserver
@@ -88,6 +150,7 @@ class VelocityEstimator:
     derivative: NumericalDerivative = field(init=False, repr=False)
     discrete: DiscreteSystem = field(init=False, repr=False)
     _select: int = field(init=False, repr=False)
+    _connections: ConnectionTable = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.feedback not in FEEDBACK_VARIANTS:
@@ -105,23 +168,39 @@ class VelocityEstimator:
                     f"got {block.dt} s"
                 )
         derivative = NumericalDerivative(self.observer.dt)
-        # signals: 0 theta, 1 v_prev, 2 raw, 3 F raw, 4 x1, 5 x2, 6 F (raw - x2),
-        # with a notch 7 N raw, 8 F N raw
         lowpass = self.lowpass.discrete
-        systems = [derivative.discrete, lowpass, self.observer.discrete, lowpass]
-        inputs = [
-            _wiring(2, {0: 1}),  # derivative <- theta
-            _wiring(3, {2: 1}),  # corrector filter <- raw
-            _wiring(4, {0: 1}, {1: 1}),  # observer <- theta, v_prev
-            _wiring(6, {2: 1, 5: -1}),  # corrector filter <- raw - x2
+        # (block name, system, {input name: {source signal: gain}}, names of the block's outputs);
+        # a block's inputs may only use signals defined before it (no algebraic loops)
+        blocks = [
+            ("derivative", derivative.discrete, {"theta": {"theta": 1}}, ("raw",)),
+            ("filter F", lowpass, {"u": {"raw": 1}}, ("F_raw",)),
+            ("observer", self.observer.discrete, {"theta": {"theta": 1}, "v": {"v_prev": 1}}, ("x1", "x2")),
+            ("filter F (correction)", lowpass, {"u": {"raw": 1, "x2": -1}}, ("F_raw_minus_x2",)),
         ]
-        outputs = [{2: 1}, {3: 1}, {5: 1}, {5: 1, 6: 1}]  # raw, filtered, observed, synthetic
+        outputs = {
+            "raw": {"raw": 1},
+            "filtered": {"F_raw": 1},
+            "observed": {"x2": 1},
+            "synthetic": {"x2": 1, "F_raw_minus_x2": 1},  # the paper's junction x2 + F (raw - x2)
+        }
         if self.notch is not None:
-            systems += [self.notch.discrete, lowpass]
-            inputs += [_wiring(7, {2: 1}), _wiring(8, {7: 1})]  # notch <- raw, filter <- N raw
-            outputs.append({8: 1})
-        width = 2 + sum(s.ny for s in systems)
-        combined = connect(systems, inputs, _wiring(width, *outputs), nu=2)
+            blocks += [
+                ("notch N", self.notch.discrete, {"u": {"raw": 1}}, ("N_raw",)),
+                ("filter F (notch)", lowpass, {"u": {"N_raw": 1}}, ("F_N_raw",)),
+            ]
+            outputs["notch"] = {"F_N_raw": 1}
+        signals = list(EXTERNAL_SIGNALS)
+        systems, inputs, rows = [], [], []
+        for name, system, wiring, produced in blocks:
+            if len(produced) != system.ny:
+                raise RuntimeError(f"VelocityEstimator: {name} has {system.ny} outputs, named {produced}")
+            systems.append(system)
+            inputs.append(_wiring(signals, *wiring.values()))
+            rows += [Connection(name, port, tuple(src.items())) for port, src in wiring.items()]
+            signals += produced
+        rows += [Connection("output", port, tuple(src.items())) for port, src in outputs.items()]
+        combined = connect(systems, inputs, _wiring(signals, *outputs.values()), nu=len(EXTERNAL_SIGNALS))
+        object.__setattr__(self, "_connections", ConnectionTable(tuple(signals), tuple(rows)))
         object.__setattr__(self, "derivative", derivative)
         object.__setattr__(self, "discrete", combined)
         object.__setattr__(self, "_select", FEEDBACK_VARIANTS.index(self.feedback))
@@ -130,6 +209,14 @@ class VelocityEstimator:
     def dt(self) -> float:
         """Sampling period (s)."""
         return self.discrete.dt
+
+    def connection_table(self) -> ConnectionTable:
+        """The interconnection of the blocks by signal name; ``print()`` it for a readable table.
+
+        Each row gives a block, one of its inputs and the signals (with gains) summed into it; the
+        last rows give the combined system's outputs, e.g. ``synthetic`` from ``x2 + F_raw_minus_x2``.
+        """
+        return self._connections
 
     def reset(self, theta0: ArrayLike) -> LTIState:
         """Fresh state at rest at encoder angle ``theta0`` (rad, one per motor).

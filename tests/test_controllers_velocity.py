@@ -124,3 +124,56 @@ def test_unknown_feedback_names_the_allowed_variants():
 def test_blocks_must_share_the_sampling_period():
     with pytest.raises(ValueError, match=r"lowpass.dt must equal observer.dt = 0.0005 s, got 0.001"):
         VelocityEstimator(OBSERVER, LowPassFilter(2 * np.pi * 20, 0.7, 1e-3))
+
+
+def _numeric_wiring(width, *rows):
+    matrix = np.zeros((len(rows), width))
+    for i, row in enumerate(rows):
+        for j, gain in row.items():
+            matrix[i, j] = gain
+    return matrix
+
+
+@pytest.mark.parametrize("notch", [None, NOTCH])
+def test_named_wiring_gives_the_same_system_as_the_numbered_wiring(notch):
+    # the interconnection as first written, by signal number: 0 theta, 1 v_prev, 2 raw, 3 F raw,
+    # 4 x1, 5 x2, 6 F (raw - x2), 7 N raw, 8 F N raw
+    from controllers.discretize import connect
+
+    est = VelocityEstimator(OBSERVER, LOWPASS, notch=notch)
+    lowpass = LOWPASS.discrete
+    systems = [NumericalDerivative(DT).discrete, lowpass, OBSERVER.discrete, lowpass]
+    inputs = [
+        _numeric_wiring(2, {0: 1}),
+        _numeric_wiring(3, {2: 1}),
+        _numeric_wiring(4, {0: 1}, {1: 1}),
+        _numeric_wiring(6, {2: 1, 5: -1}),
+    ]
+    outputs = [{2: 1}, {3: 1}, {5: 1}, {5: 1, 6: 1}]
+    if notch is not None:
+        systems += [notch.discrete, lowpass]
+        inputs += [_numeric_wiring(7, {2: 1}), _numeric_wiring(8, {7: 1})]
+        outputs.append({8: 1})
+    width = 2 + sum(s.ny for s in systems)
+    old = connect(systems, inputs, _numeric_wiring(width, *outputs), nu=2)
+    for name in ("Ad", "Bd", "Cd", "Dd", "_S"):
+        new, ref = getattr(est.discrete, name), getattr(old, name)
+        assert new.shape == ref.shape and np.array_equal(new, ref), name
+
+
+def test_connection_table_names_the_model_correction_junction():
+    table = VelocityEstimator(OBSERVER, LOWPASS, notch=NOTCH).connection_table()
+    assert table.signals == (
+        "theta", "v_prev", "raw", "F_raw", "x1", "x2", "F_raw_minus_x2", "N_raw", "F_N_raw"
+    )
+    rows = {(row.block, row.input): row for row in table}
+    assert rows["filter F (correction)", "u"].sources == (("raw", 1), ("x2", -1))
+    assert rows["filter F (correction)", "u"].expression == "raw - x2"
+    assert rows["output", "synthetic"].expression == "x2 + F_raw_minus_x2"
+    assert rows["observer", "v"].sources == (("v_prev", 1),)
+    outputs = [row.input for row in table if row.block == "output"]
+    assert outputs == ["raw", "filtered", "observed", "synthetic", "notch"]
+    text = str(table)
+    assert "raw - x2" in text and "x2 + F_raw_minus_x2" in text and text.startswith("block")
+    assert len(VelocityEstimator(OBSERVER, LOWPASS).connection_table()) == len(table) - 3
+

@@ -23,6 +23,8 @@ from scipy import signal
 
 from ._common import check_param, check_period, replay
 
+__all__ = ["DiscreteSystem", "LTIState", "bilinear", "bilinear_tf", "connect"]
+
 
 @dataclass(eq=False)
 class LTIState:

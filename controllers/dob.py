@@ -10,6 +10,8 @@ from numpy.typing import ArrayLike
 from ._common import check_nyquist, check_param, check_period
 from .discretize import DiscreteSystem, LTIState, bilinear
 
+__all__ = ["DisturbanceObserver"]
+
 
 @dataclass(frozen=True, eq=False)
 class DisturbanceObserver:

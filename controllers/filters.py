@@ -15,6 +15,8 @@ from numpy.typing import ArrayLike
 from ._common import check_param, check_period, per_channel, second_order
 from .discretize import DiscreteSystem, LTIState, bilinear_tf
 
+__all__ = ["LowPassFilter", "NotchFilter", "NumericalDerivative"]
+
 
 class _SignalFilter:
     """Single-input single-output per-motor filter built on ``self.discrete``."""

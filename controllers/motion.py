@@ -12,6 +12,8 @@ from ._common import check_param, replay
 from .discretize import LTIState
 from .dob import DisturbanceObserver
 
+__all__ = ["Dynamics", "Gains", "MotionController", "MotionOutput", "MotionState"]
+
 
 class Dynamics(Protocol):
     """The controller's rigid-body model in motor coordinates (any object with these methods)."""

@@ -11,6 +11,8 @@ from numpy.typing import ArrayLike
 from ._common import second_order
 from .discretize import DiscreteSystem, LTIState, bilinear
 
+__all__ = ["ObserverOutput", "StateObserver"]
+
 
 class ObserverOutput(NamedTuple):
     """Observed state per motor: ``angle`` x1 (rad) and ``velocity`` x2 (rad/s)."""

@@ -13,6 +13,8 @@ from .discretize import LTIState
 from .motion import MotionController, MotionState
 from .velocity import VelocityEstimates, VelocityEstimator
 
+__all__ = ["ControlOutput", "ServoController", "ServoState"]
+
 
 class ControlOutput(NamedTuple):
     """One servo tick: the :class:`~controllers.MotionOutput` fields plus all velocity estimates.

@@ -19,6 +19,15 @@ from .discretize import DiscreteSystem, LTIState, connect
 from .filters import LowPassFilter, NotchFilter, NumericalDerivative
 from .observer import StateObserver
 
+__all__ = [
+    "EXTERNAL_SIGNALS",
+    "FEEDBACK_VARIANTS",
+    "Connection",
+    "ConnectionTable",
+    "VelocityEstimates",
+    "VelocityEstimator",
+]
+
 FEEDBACK_VARIANTS = ("raw", "conventional", "observer", "model-correction", "notch")
 """Allowed ``feedback`` names, in the order of the columns of the combined system's output."""
 

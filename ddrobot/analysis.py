@@ -31,6 +31,16 @@ from ddrobot.plant import Friction
 from ddrobot.results import write_json
 from ddrobot.simulation import build_plant, build_robot, build_servo
 
+__all__ = [
+    "ESTIMATE_NAMES",
+    "analyze",
+    "closed_loop_poles",
+    "estimator_error_summary",
+    "estimator_response",
+    "pole_summary",
+    "write_estimator_figure",
+]
+
 ESTIMATE_NAMES = ("raw", "filtered", "observed", "synthetic", "notch")
 
 

@@ -16,6 +16,8 @@ from pathlib import Path
 
 from ddrobot.errors import InputError
 
+__all__ = ["atomic_write", "atomic_write_text", "check_folder", "writing"]
+
 
 def _umask() -> int:
     mask = os.umask(0)

@@ -28,6 +28,8 @@ import numpy as np
 from ddrobot import scenario as sc
 from ddrobot.simulation import build_plant, build_robot, build_servo, simulate
 
+__all__ = ["environment", "figure", "render", "run_bench"]
+
 IDEAL_ENCODER = {"sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0}
 SCIPY = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-6, "sim.atol": 1e-8}
 REFERENCE = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-10, "sim.atol": 1e-12}

@@ -14,6 +14,17 @@ from __future__ import annotations
 
 from typing import Any
 
+__all__ = [
+    "ASSUMED_THRESHOLDS",
+    "PLACES",
+    "PLACE_KEYS",
+    "PLACE_LABELS",
+    "THRESHOLDS",
+    "evaluate_claims",
+    "headline",
+    "tracking_claim",
+]
+
 # The paper's claims as thresholds: "an order of magnitude" read as ≥ 10× RMS and ≥ 5× peak; the
 # synthetic velocity "smallest error" as < 0.75× the better of filtered and observed. The paper
 # gives no number for vibration or load disturbances: those thresholds (no worse than the

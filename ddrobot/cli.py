@@ -19,6 +19,8 @@ import numpy as np
 
 from ddrobot.errors import ClusterLost, InputError
 
+__all__ = ["build_parser", "main"]
+
 
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error and exit code 2."""

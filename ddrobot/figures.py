@@ -14,6 +14,15 @@ import pandas as pd  # noqa: E402
 from ddrobot.metrics import MOVE_AND_SETTLE_BAND_M, SETTLE_BAND_M  # noqa: E402
 from ddrobot.results import read_metrics, read_timeseries  # noqa: E402
 
+__all__ = [
+    "load_figure",
+    "tracking_figure",
+    "velocity_figure",
+    "wafer_error_figure",
+    "wafer_tracking_figure",
+    "write_figures",
+]
+
 # The paper's line styles: raw hairline, filtered dashed, observed dotted, synthetic bold.
 VELOCITY_STYLES = {
     "velocity_raw": dict(color="0.6", lw=0.5, label="raw (numerical derivative)"),

@@ -15,6 +15,8 @@ import scipy.linalg
 from ddrobot.errors import InputError
 from ddrobot.model import RobotModel
 
+__all__ = ["FlexibleDrive", "free_modes", "locked_rotor_modes"]
+
 
 def locked_rotor_modes(link_mass: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
     """Natural frequencies (rad/s, ascending) of the link side with the rotors clamped."""

@@ -6,6 +6,8 @@ import numpy as np
 
 from ddrobot.errors import InputError
 
+__all__ = ["inertia_tensor", "thin_disk_tensor", "validate_inertia"]
+
 _REL_TOL = 1e-9
 
 

@@ -19,6 +19,8 @@ from scipy.integrate import ode, solve_ivp
 
 from ddrobot.errors import InputError
 
+__all__ = ["INTEGRATORS", "MAX_EVALUATIONS", "IntegrationError", "Stepper"]
+
 SOLVE_IVP_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 ODE_METHODS = ("ode:dopri5", "ode:dop853", "ode:lsoda", "ode:vode")
 FIXED_STEP = ("rk4",)

@@ -19,6 +19,19 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
+__all__ = [
+    "PLANT_MOTOR",
+    "PLANT_ROWS",
+    "PlantKernel",
+    "ServoKernel",
+    "Tree",
+    "mass_and_bias",
+    "nonzero_columns",
+    "run_ticks",
+    "servo_replay",
+    "workspace",
+]
+
 CONTINUE, FINISHED, SATURATED, DIVERGED = 0, 1, 2, 3
 """Status codes of :func:`run_ticks`."""
 

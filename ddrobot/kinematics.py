@@ -13,6 +13,8 @@ import numpy as np
 
 from ddrobot.errors import InputError
 
+__all__ = ["MID_STROKE_RADIUS", "RadialArm", "polar_motion", "wafer_motion"]
+
 MID_STROKE_RADIUS = 0.45  # m, mid-stroke of the paper's 0.2 → 0.7 m move (where modes are set)
 
 

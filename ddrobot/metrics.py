@@ -10,6 +10,20 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
+__all__ = [
+    "DELAY_SEARCH_S",
+    "ESTIMATES",
+    "G",
+    "MOVE_AND_SETTLE_BAND_M",
+    "RIGID_BAND_HZ",
+    "SETTLE_BAND_M",
+    "compute_metrics",
+    "disturbance_response",
+    "entry_time",
+    "rigid_velocity",
+    "velocity_delay",
+]
+
 G = 9.80665  # m/s²
 SETTLE_BAND_M = 1e-4  # settling: the wafer stays within 0.1 mm of its target
 MOVE_AND_SETTLE_BAND_M = 50e-6  # move-and-settle: within ±50 µm

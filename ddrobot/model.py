@@ -26,6 +26,8 @@ from ddrobot.kinematics import RadialArm
 from ddrobot.payload import Payload, replace_link_inertia
 from ddrobot.urdf_io import BUNDLED_URDF, find_link, link_inertial, parse_urdf, read_urdf_text
 
+__all__ = ["COEFFICIENT_NAMES", "TABLE_I_ROTOR_INERTIA", "Drive", "ModelSpec", "RobotModel"]
+
 TABLE_I_ROTOR_INERTIA = (1.34e-3, 1.74e-3)  # kg m², motor 1 and motor 2 rotor + hub
 
 COEFFICIENT_NAMES = (

@@ -22,6 +22,15 @@ from ddrobot.urdf_io import (
     restore_mimic,
 )
 
+__all__ = [
+    "TABLE_I_WAFER_INERTIA",
+    "TABLE_I_WAFER_MASS",
+    "Payload",
+    "replace_link_inertia",
+    "spatial_inertia",
+    "write_payload_urdf",
+]
+
 TABLE_I_WAFER_MASS = 0.058  # kg, a 200 mm wafer with the Table I inertia
 TABLE_I_WAFER_INERTIA = 0.29e-3  # kg m², Table I payload CG inertia
 

@@ -18,6 +18,8 @@ from ddrobot.errors import InputError
 from ddrobot.flex import FlexibleDrive, free_modes, locked_rotor_modes
 from ddrobot.model import RobotModel
 
+__all__ = ["Friction", "LoadDisturbance", "Plant", "PlantParams", "Ripple"]
+
 
 @dataclass(frozen=True)
 class Friction:

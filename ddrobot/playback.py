@@ -44,6 +44,18 @@ if TYPE_CHECKING:
 
     from ddrobot.model import RobotModel
 
+__all__ = [
+    "Recording",
+    "close_viewer",
+    "frame_times",
+    "open_viewer",
+    "play",
+    "publish",
+    "read_recording",
+    "read_recordings",
+    "write_html",
+]
+
 ROOT = "ddrobot"  # viewer node (under the given viewer) that holds everything playback draws
 GHOST_COLOURS = ((0.85, 0.15, 0.15), (0.60, 0.25, 0.80), (0.05, 0.65, 0.65), (0.95, 0.70, 0.05))  # RGB
 GHOST_OPACITY = 0.35

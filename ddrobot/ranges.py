@@ -32,6 +32,22 @@ import numpy as np
 from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
 
+__all__ = [
+    "BELOW_NYQUIST",
+    "MAX_DELAY",
+    "MAX_SUBSTEPS",
+    "MAX_TICKS",
+    "MIN_RTOL",
+    "PER_MOTOR",
+    "RADII",
+    "RANGES",
+    "Range",
+    "allowed",
+    "arm_reach",
+    "check",
+    "check_value",
+]
+
 MAX_TICKS = 1_000_000  # servo periods of one run (500 s at 2 kHz; about 1 GB of logs)
 MAX_SUBSTEPS = 1000  # RK4 steps per servo period (2 match ode:dop853 within 1e-8 m)
 MAX_DELAY = 100  # servo periods of computation delay (the analysis's loop matrix grows with it)

@@ -20,6 +20,8 @@ from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.metrics import ESTIMATES, MOVE_AND_SETTLE_BAND_M, RIGID_BAND_HZ, SETTLE_BAND_M
 from ddrobot.results import read_scenario
 
+__all__ = ["render", "write_report"]
+
 CSS = """
 body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;color:#222;line-height:1.4}
 table{border-collapse:collapse;margin:1em 0;font-size:13px;display:block;overflow-x:auto}

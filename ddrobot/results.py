@@ -20,6 +20,16 @@ from ddrobot.atomic import atomic_write
 from ddrobot.errors import InputError
 from ddrobot.scenario import to_toml
 
+__all__ = [
+    "SCHEMA",
+    "is_result",
+    "read_metrics",
+    "read_scenario",
+    "read_timeseries",
+    "write_json",
+    "write_result",
+]
+
 SCHEMA = "ddrobot.result/1"
 METRICS, TIMESERIES, SCENARIO = "metrics.json", "timeseries.parquet", "scenario.toml"
 

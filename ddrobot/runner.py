@@ -17,6 +17,8 @@ from tqdm import tqdm
 
 from ddrobot.results import write_result
 
+__all__ = ["Job", "run_job", "run_jobs"]
+
 
 @dataclass(frozen=True)
 class Job:

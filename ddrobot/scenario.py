@@ -25,6 +25,20 @@ from ddrobot import ranges
 from ddrobot.errors import InputError
 from ddrobot.urdf_io import BUNDLED_URDF
 
+__all__ = [
+    "DEFAULTS",
+    "EXPERIMENTS",
+    "PAPER_SCENARIO",
+    "RADIAL_DEFAULTS",
+    "get",
+    "load",
+    "parse_override",
+    "read_toml",
+    "resolve",
+    "scenario_hash",
+    "to_toml",
+]
+
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 PAPER_SCENARIO = EXPERIMENTS / "paper_radial_move.toml"
 

@@ -8,6 +8,8 @@ import numpy as np
 
 from ddrobot.errors import InputError
 
+__all__ = ["Encoder"]
+
 
 @dataclass(frozen=True)
 class Encoder:

@@ -41,6 +41,21 @@ from ddrobot.plant import Friction, LoadDisturbance, Plant, PlantParams, Ripple
 from ddrobot.sensors import Encoder
 from ddrobot.trajectory import Reference, build_move
 
+__all__ = [
+    "ENGINES",
+    "HZ",
+    "MOTOR_SIGNALS",
+    "LoopResult",
+    "RunResult",
+    "StopRules",
+    "build_plant",
+    "build_robot",
+    "build_servo",
+    "choose_engine",
+    "run_compiled_loop",
+    "simulate",
+]
+
 HZ = 2 * np.pi  # rad/s per Hz
 MOTOR_SIGNALS = (
     "theta_ref", "dtheta_ref", "ddtheta_ref", "theta_rotor", "dtheta_rotor", "theta_link",

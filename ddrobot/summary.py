@@ -10,6 +10,8 @@ from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.model import COEFFICIENT_NAMES, RobotModel
 from ddrobot.urdf_io import find_link, link_inertial, parse_urdf
 
+__all__ = ["default_theta", "format_summary", "model_summary"]
+
 
 def default_theta(model: RobotModel) -> np.ndarray:
     """θ at r = 0.45 m, direction 0 for the radial arm; zeros for other robots (rad)."""

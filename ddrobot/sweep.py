@@ -63,6 +63,24 @@ if TYPE_CHECKING:
     import pandas as pd
     from distributed import Client
 
+__all__ = [
+    "DEFAULT_METRICS",
+    "Axis",
+    "Case",
+    "SweepRun",
+    "SweepSpec",
+    "batches",
+    "check_workers",
+    "execute",
+    "flatten_metrics",
+    "load_results",
+    "load_spec",
+    "parse_spec",
+    "run_batch",
+    "run_case",
+    "run_sweep",
+]
+
 SPEC, RESULTS, SUMMARY = "spec.toml", "results", "summary.html"
 SPEC_KEYS = ("description", "base", "repeats", "set", "grid", "zip", "summary")
 SUMMARY_KEYS = ("metrics", "variants")

@@ -29,6 +29,25 @@ import numpy as np
 from ddrobot.errors import InputError
 from ddrobot.kinematics import RadialArm, polar_motion
 
+__all__ = [
+    "DEFAULTS",
+    "KINDS",
+    "PROFILES",
+    "Dwell",
+    "MinimumJerk",
+    "Move",
+    "Pose",
+    "Profile",
+    "ProfileSample",
+    "RadialMove",
+    "RadialPath",
+    "Reference",
+    "RotationalMove",
+    "SCurve",
+    "Sequence",
+    "build_move",
+]
+
 KINDS = ("radial", "rotational", "sequence")
 PROFILES = ("minimum-jerk", "s-curve")
 STEP_KEYS = (

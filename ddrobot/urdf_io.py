@@ -18,6 +18,17 @@ from scipy.spatial.transform import Rotation
 from ddrobot.errors import InputError
 from ddrobot.inertia import validate_inertia
 
+__all__ = [
+    "BUNDLED_URDF",
+    "SUPPORTED_JOINTS",
+    "LinkInertial",
+    "find_link",
+    "link_inertial",
+    "parse_urdf",
+    "read_urdf_text",
+    "restore_mimic",
+]
+
 BUNDLED_URDF = Path(__file__).resolve().parent.parent / "urdf" / "ddr_vacuum_robot.urdf"
 
 SUPPORTED_JOINTS = ("revolute", "fixed")

@@ -8,7 +8,9 @@ Two linear views of one scenario, at rest at mid-stroke (r = 0.45 m):
 - the closed loop of every feedback variant: the plant linearized (flexible drive, viscous
   friction; Coulomb friction and ripple are disturbances, not dynamics), discretized with its
   zero-order hold, closed with the controller's discrete estimators, disturbance observer, PD law
-  and computation delay. Its poles say whether the variant is stable and which mode is least damped.
+  and computation delay. Its poles say whether the variant is stable and which mode is least damped;
+  broken at one motor's torque command (the other loop closed), its loop transfer L gives the gain,
+  phase and delay margins (python-control on the sampled response) and the peaks of S and T.
 
 The discrete coefficients of every block are exported for drive firmware.
 """
@@ -37,6 +39,10 @@ __all__ = [
     "closed_loop_poles",
     "estimator_error_summary",
     "estimator_response",
+    "linear_loop",
+    "loop_figures",
+    "loop_margins",
+    "loop_response",
     "pole_summary",
     "write_estimator_figure",
 ]
@@ -74,8 +80,11 @@ def estimator_response(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[s
     return out
 
 
-def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
-    """Discrete closed-loop poles (z) of the scenario's loop linearized at rest at mid-stroke."""
+def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The scenario's loop linearized at rest at mid-stroke and cut at the torque commands.
+
+    Returns (A, B, C, dt): X⁺ = A X + B w, τ = C X, closed by w = τ (see :func:`_loop`).
+    """
     plant = build_plant(scenario)
     viscous = plant.params.friction.viscous if plant.params.friction is not None else np.zeros(plant.n)
     linear = dataclasses.replace(
@@ -95,13 +104,117 @@ def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
         servo = dataclasses.replace(servo, estimator=dataclasses.replace(servo.estimator, notch=None))
     dt = servo.dt
     phi, gamma, *_ = signal.cont2discrete((a, b, c, np.zeros((n, n))), dt, method="zoh")
-    return _close(phi, gamma, servo, theta0, n, scenario["controller"]["delay_samples"])
+    return (*_loop(phi, gamma, servo, theta0, n, scenario["controller"]["delay_samples"]), dt)
 
 
-def _close(
-    phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
+def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
+    """Discrete closed-loop poles (z) of the scenario's loop linearized at rest at mid-stroke."""
+    a, b, c, _ = linear_loop(scenario)
+    return scipy.linalg.eigvals(a + b @ c)
+
+
+def loop_response(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, dt: float, motor: int, freqs_hz: np.ndarray
 ) -> np.ndarray:
-    """Poles of plant (Φ, Γ, rotor angles first) closed by the servo's linear discrete law."""
+    """The loop transfer L(e^{jωT}) broken at ``motor``'s torque command, the other loops closed
+    (negative-feedback convention: the loop is closed by 1 + L = 0), at ``freqs_hz`` (Hz)."""
+    others = [i for i in range(b.shape[1]) if i != motor]
+    closed = a + b[:, others] @ c[others]
+    eye = np.eye(len(closed))
+    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * dt)
+    out = np.empty(len(z), dtype=complex)
+    for start in range(0, len(z), 256):  # batched solves, a bounded stack of matrices
+        zz = z[start : start + 256, None, None]
+        rhs = np.broadcast_to(b[:, motor], (len(zz), len(closed)))[..., None]
+        x = np.linalg.solve(zz * eye - closed, rhs)
+        out[start : start + len(zz)] = -(x[..., 0] @ c[motor])
+    return out
+
+
+def loop_margins(response: np.ndarray, freqs_hz: np.ndarray, dt: float) -> dict[str, float | None]:
+    """Classical margins of a sampled loop response L (python-control's ``stability_margins`` on
+    the frequency-response data) and the peaks of S = 1/(1 + L) and T = L/(1 + L).
+
+    Units: dB, degrees, ms, Hz. The delay margin is the phase margin over the gain-crossover
+    frequency. None where the response has no such crossover.
+    """
+    import control
+
+    data = control.frd(response, 2 * np.pi * np.asarray(freqs_hz), dt=dt)
+    gm, pm, sm, wpc, wgc, _ = control.stability_margins(data)
+
+    def hz(w: float) -> float | None:
+        return float(w) / (2 * np.pi) if np.isfinite(w) and w > 0 else None
+
+    sensitivity, complementary = np.abs(1 / (1 + response)), np.abs(response / (1 + response))
+    delay = np.radians(pm) / wgc if np.isfinite(pm) and np.isfinite(wgc) and wgc > 0 else None
+    return {
+        "gain_db": float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else None,
+        "phase_deg": float(pm) if np.isfinite(pm) else None,
+        "delay_ms": None if delay is None else 1e3 * float(delay),
+        "gain_crossover_hz": hz(wgc),
+        "phase_crossover_hz": hz(wpc),
+        "stability_margin": float(sm) if np.isfinite(sm) else None,
+        "sensitivity_peak_db": float(20 * np.log10(sensitivity.max())),
+        "sensitivity_peak_hz": float(freqs_hz[int(np.argmax(sensitivity))]),
+        "complementary_peak_db": float(20 * np.log10(complementary.max())),
+    }
+
+
+def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, folder: Path) -> None:
+    """loop.png (Bode of L at motor 1, gain crossovers marked) and sensitivity.png (|S|, |T|)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (mag, phase) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for name, (h, _) in responses.items():
+        line = mag.semilogx(freqs_hz, 20 * np.log10(np.abs(h)), label=name)[0]
+        deg = np.degrees(np.unwrap(np.angle(h)))
+        crossing = np.nonzero(np.diff(np.sign(np.abs(h) - 1)))[0]
+        if len(crossing):  # the phase at the first gain crossover in (-360, 0]: margins read off -180
+            k = int(crossing[0])
+            deg -= 360.0 * np.ceil(deg[k] / 360.0)
+            mag.plot(freqs_hz[k], 0.0, "o", color=line.get_color(), ms=4)
+            phase.plot(freqs_hz[k], deg[k], "o", color=line.get_color(), ms=4)
+        phase.semilogx(freqs_hz, deg, color=line.get_color())
+    mag.axhline(0, color="k", lw=0.8)
+    phase.axhline(-180, color="k", lw=0.8, ls="--")
+    mag.set_ylabel("|L| [dB]")
+    phase.set_ylabel("phase of L [deg]")
+    phase.set_xlabel("frequency [Hz]")
+    mag.set_title("Loop transfer broken at motor 1's torque input (motor 2 closed); dots: gain crossover")
+    mag.legend(fontsize=8)
+    for ax in (mag, phase):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    atomic_write(folder / "loop.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for name in ("model-correction", "conventional"):
+        if name in responses:
+            h = responses[name][0]
+            line = ax.semilogx(freqs_hz, 20 * np.log10(np.abs(1 / (1 + h))), label=f"S, {name}")[0]
+            ax.semilogx(freqs_hz, 20 * np.log10(np.abs(h / (1 + h))), ls="--", color=line.get_color(),
+                        label=f"T, {name}")  # fmt: skip
+    ax.axhline(6, color="k", lw=0.8, ls=":")
+    ax.set_ylabel("[dB]")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_title("Sensitivity S and complementary sensitivity T, motor 1")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_write(folder / "sensitivity.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def _loop(
+    phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The servo's linear discrete law around the plant (Φ, Γ, rotor angles first), cut at the
+    torque commands: X⁺ = A X + B w with w the torque entering the delay line (the plant without
+    delay), and the controller's commands τ = C X. The closed loop is A + B C."""
     est, motion = servo.estimator, servo.motion
     select = FEEDBACK_VARIANTS.index(est.feedback)
     blocks = [_channel(est.discrete, i) for i in range(n)]
@@ -145,20 +258,28 @@ def _close(
     kp, kd = np.broadcast_to(motion.gains.kp, (n,)), np.broadcast_to(motion.gains.kd, (n,))
     l_v = -kp[:, None] * l_theta - kd[:, None] * l_s - l_d
     l_tau = motion.dynamics.mass_matrix(theta0) @ l_v
-    applied = l_tau
+    b = np.zeros((total, n))
     if delay:
         line = sl[4]
-        big[line.start : line.start + n] += l_tau
+        b[line.start : line.start + n] = np.eye(n)
         for j in range(1, delay):
             big[
                 line.start + j * n : line.start + (j + 1) * n, line.start + (j - 1) * n : line.start + j * n
             ] += np.eye(n)
-        applied = np.zeros((n, total))
-        applied[:, line.stop - n : line.stop] = np.eye(n)
+        big[sl[0], line.stop - n : line.stop] += gamma
+    else:
+        b[sl[0]] = gamma
     big[sl[0], sl[0]] += phi
-    big[sl[0]] += gamma @ applied
     big[sl[3]] += l_v
-    return scipy.linalg.eigvals(big)
+    return big, b, l_tau
+
+
+def _close(
+    phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
+) -> np.ndarray:
+    """Poles of plant (Φ, Γ, rotor angles first) closed by the servo's linear discrete law."""
+    a, b, c = _loop(phi, gamma, servo, theta0, n, delay)
+    return scipy.linalg.eigvals(a + b @ c)
 
 
 def pole_summary(poles: np.ndarray, dt: float, worst: int = 3) -> dict[str, Any]:
@@ -247,8 +368,14 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     freqs = np.logspace(-0.5, np.log10(0.45 * scenario["controller"]["rate_hz"]), 300)
     resp = estimator_response(scenario, freqs)
     dt = 1.0 / scenario["controller"]["rate_hz"]
-    poles = {fb: closed_loop_poles(sc.resolve(scenario, {"controller.feedback": fb}))
-             for fb in FEEDBACK_VARIANTS}  # fmt: skip
+    poles, loops, responses = {}, {}, {}
+    loop_freqs = np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), 3000)
+    for fb in FEEDBACK_VARIANTS:
+        a, b, c, _ = linear_loop(sc.resolve(scenario, {"controller.feedback": fb}))
+        poles[fb] = scipy.linalg.eigvals(a + b @ c)
+        responses[fb] = [loop_response(a, b, c, dt, m, loop_freqs) for m in range(b.shape[1])]
+        per_motor = [loop_margins(h, loop_freqs, dt) for h in responses[fb]]
+        loops[fb] = {key: [m[key] for m in per_motor] for key in per_motor[0]}
     servo = build_servo(scenario, build_robot(scenario, controller=True))
     marks = [1.0, 5.0, 10.0, 20.0, 50.0]
     at = {f"{m:g}_hz": int(np.argmin(np.abs(freqs - m))) for m in marks}
@@ -269,6 +396,16 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
         "model_ratio": resp["model_ratio"].tolist(),
         "estimators_with_model_error": estimators,
         "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
+        "margins": {
+            fb: {k: m[k] for k in ("gain_db", "phase_deg", "delay_ms", "gain_crossover_hz",
+                                   "phase_crossover_hz", "stability_margin")}
+            for fb, m in loops.items()
+        },  # per variant, [motor 1, motor 2]: dB, deg, ms, Hz, Hz, min |1 + L|; loop broken at the torque
+        "sensitivity": {
+            fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
+                 "complementary_peak_db": m["complementary_peak_db"]}
+            for fb, m in loops.items()
+        },  # fmt: skip
         "natural_frequencies_hz": plant.natural_frequencies(
             plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
         ),
@@ -285,6 +422,7 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     }
     _bode_figure(resp, folder / "estimators.png")
     _pole_figure(poles, folder / "poles.png")
+    loop_figures(responses, loop_freqs, folder)
     write_json(folder / "analysis.json", summary)
     return summary
 

@@ -194,12 +194,23 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
             f"{name:<17} {'stable' if loop['stable'] else 'UNSTABLE'} "
             f"(max |z| = {loop['spectral_radius']:.5f}){mode}"
         )
+    def num(values: list[float | None], fmt: str) -> str:
+        return ", ".join("none" if v is None else format(v, fmt) for v in values)
+
+    print("margins, loop broken at each motor's torque (motor 1, 2):")
+    for name, m in summary["margins"].items():
+        s = summary["sensitivity"][name]
+        print(
+            f"{name:<17} phase {num(m['phase_deg'], '.1f')} deg at {num(m['gain_crossover_hz'], '.1f')} Hz; "
+            f"gain {num(m['gain_db'], '.1f')} dB; delay {num(m['delay_ms'], '.2f')} ms; "
+            f"Ms {num(s['peak_db'], '.1f')} dB"
+        )
     for name, marks in summary["estimators_with_model_error"].items():
         at = marks["5_hz"]
         print(
             f"{name:<17} at 5 Hz: gain {at['gain_db'][0]:+.2f} dB, phase {at['phase_deg'][0]:+.1f}° (motor 1)"
         )
-    print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png")
+    print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png, loop.png, sensitivity.png")
     return 0
 
 

@@ -1,0 +1,86 @@
+"""Loop margins and sensitivity (ddrobot.analysis): a textbook loop against its closed forms, the
+project's broken loop against python-control's own feedback, and the delay margin against the
+computation delay at which the linearized loop goes unstable."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ddrobot import scenario as sc
+from ddrobot.analysis import closed_loop_poles, linear_loop, loop_margins, loop_response
+
+T = 5e-4  # s
+
+
+def _integrator_with_delay(k: float, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """State space of the positive-feedback form used by loop_response: G = −L with
+    L(z) = k T z^(-d) / (z − 1) (a discrete integrator behind a d-sample delay)."""
+    n = 1 + d
+    a = np.zeros((n, n))
+    a[0, 0] = 1.0
+    if d:
+        a[0, -1] = k * T
+    for j in range(1, d):
+        a[j + 1, j] = 1.0
+    b = np.zeros((n, 1))
+    if d:
+        b[1, 0] = 1.0
+    else:
+        b[0, 0] = k * T
+    c = -np.eye(1, n)  # loop_response returns −C (zI − A)⁻¹ B
+    return a, b, c
+
+
+@pytest.mark.parametrize("k,d", [(100.0, 0), (100.0, 3), (400.0, 2)])
+def test_margins_of_a_delayed_integrator_match_closed_forms(k: float, d: int) -> None:
+    a, b, c = _integrator_with_delay(k, d)
+    f = np.logspace(-1, np.log10(999.99), 20000)
+    h = loop_response(a, b, c, T, 0, f)  # the helper returns −C (zI − A)⁻¹ B = L
+    z = np.exp(2j * np.pi * f * T)
+    np.testing.assert_allclose(h, k * T * z ** (-d) / (z - 1), rtol=1e-9)
+    got = loop_margins(h, f, T)
+    wc = (2 / T) * np.arcsin(k * T / 2)  # |L| = kT / (2 sin(ωT/2)) = 1
+    pm = np.degrees(np.pi / 2 - wc * T / 2 - d * wc * T)
+    assert got["gain_crossover_hz"] == pytest.approx(wc / (2 * np.pi), rel=2e-3)
+    assert got["phase_deg"] == pytest.approx(pm, abs=0.05)
+    assert got["delay_ms"] == pytest.approx(1e3 * np.radians(pm) / wc, rel=3e-3)
+    if d:
+        w180 = (np.pi / 2) / (T * (d + 0.5))  # ∠L = −π/2 − ωT/2 − dωT = −π
+        gm = 2 * np.sin(w180 * T / 2) / (k * T)
+        assert got["phase_crossover_hz"] == pytest.approx(w180 / (2 * np.pi), rel=2e-3)
+        assert got["gain_db"] == pytest.approx(20 * np.log10(gm), abs=0.02)
+    s = np.abs(1 / (1 + k * T * z ** (-d) / (z - 1)))
+    assert got["sensitivity_peak_db"] == pytest.approx(20 * np.log10(s.max()), abs=1e-9)
+
+
+@pytest.mark.parametrize("feedback", ["model-correction", "conventional"])
+def test_broken_loop_closed_by_python_control_has_the_loop_poles(feedback: str) -> None:
+    import control
+
+    scenario = sc.resolve(sc.load(), {"controller.feedback": feedback})
+    a, b, c, dt = linear_loop(scenario)
+    expected = np.sort_complex(closed_loop_poles(scenario))
+    for motor in (0, 1):
+        other = [1 - motor]
+        loop = control.ss(a + b[:, other] @ c[other], b[:, [motor]], -c[[motor]], 0, dt)
+        closed = control.feedback(loop, 1, sign=-1)
+        np.testing.assert_allclose(np.sort_complex(closed.poles()), expected, atol=1e-8)
+        # and the sampled response is python-control's own evaluation of the same system
+        f = np.array([1.0, 12.0, 100.0, 330.0])
+        h = loop_response(a, b, c, dt, motor, f)
+        np.testing.assert_allclose(h, loop(np.exp(2j * np.pi * f * dt)).ravel(), rtol=1e-8)
+
+
+def test_delay_margin_predicts_where_the_delayed_loop_goes_unstable() -> None:
+    scenario = sc.load()
+    a, b, c, dt = linear_loop(scenario)
+    f = np.logspace(-1, np.log10(999.9), 3000)
+    margin_ms = min(loop_margins(loop_response(a, b, c, dt, m, f), f, dt)["delay_ms"] for m in (0, 1))
+    predicted = margin_ms * 1e-3 / dt  # samples
+    onset = next(
+        d for d in range(1, 60)
+        if np.abs(closed_loop_poles(sc.resolve(scenario, {"controller.delay_samples": d}))).max() > 1
+    )  # fmt: skip
+    # both motors are delayed at once in the loop, one at a time in the margin: onset a bit earlier
+    assert 0.85 * predicted <= onset <= 1.05 * predicted, (onset, predicted)

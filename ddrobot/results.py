@@ -10,20 +10,26 @@ from __future__ import annotations
 import json
 import os
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from ddrobot.atomic import atomic_write
 from ddrobot.errors import InputError
-from ddrobot.scenario import to_toml
+from ddrobot.scenario import get, to_toml
+
+if TYPE_CHECKING:
+    from ddrobot.model import RobotModel
 
 __all__ = [
     "SCHEMA",
+    "Recording",
     "is_result",
     "read_metrics",
+    "read_recording",
     "read_scenario",
     "read_timeseries",
     "write_json",
@@ -100,3 +106,97 @@ def read_scenario(folder: str | os.PathLike[str]) -> dict[str, Any]:
         return tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"result: {str(p)!r} is not valid TOML ({exc})") from None
+
+
+# --------------------------------------------------------------------------- reading results for playback
+_MOTOR_SIGNALS = ("theta_rotor", "theta_link")
+_WAFER_COLUMNS = ("wafer_x", "wafer_y", "wafer_ref_x", "wafer_ref_y")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One result folder read for playback (:mod:`ddrobot.playback`).
+
+    Attributes
+    ----------
+    folder : Path
+        The result folder.
+    label : str
+        Name of its robot in the viewer (the feedback variant, else the folder name).
+    robot : RobotModel
+        The robot of the result's scenario (kinematics and visuals come from its URDF).
+    t : ndarray, shape (n,)
+        Sample times, s (strictly increasing).
+    theta_rotor, theta_link : ndarray, shape (n, nq)
+        Rotor (encoder side) and link side angles in motor coordinates, rad.
+    wafer, wafer_ref : ndarray, shape (n, 2)
+        Actual and reference wafer centre (x, y) in the base frame, m.
+    """
+
+    folder: Path
+    label: str
+    robot: RobotModel
+    t: np.ndarray
+    theta_rotor: np.ndarray
+    theta_link: np.ndarray
+    wafer: np.ndarray
+    wafer_ref: np.ndarray
+
+    def rotor_at(self, times: np.ndarray) -> np.ndarray:
+        """Rotor angles (rad) linearly interpolated at ``times`` (s), held beyond the record; (m, nq)."""
+        return _interp(times, self.t, self.theta_rotor)
+
+    def display_at(self, times: np.ndarray, exaggerate: float) -> np.ndarray:
+        """Shown motor angles θ_rotor + K (θ_link − θ_rotor) (rad) at ``times`` (s); shape (m, nq)."""
+        rotor = self.rotor_at(times)
+        return rotor + exaggerate * (_interp(times, self.t, self.theta_link) - rotor)
+
+
+def _interp(times: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(times, t, column) for column in values.T])
+
+
+def read_recording(folder: str | os.PathLike[str]) -> Recording:
+    """Read one result folder for playback.
+
+    Parameters
+    ----------
+    folder : path
+        A result folder (metrics.json, timeseries.parquet, scenario.toml).
+
+    Raises
+    ------
+    InputError
+        The folder is not a result, a file or a time-series column is missing, or the samples
+        are not finite at increasing times.
+    """
+    from ddrobot.model import RobotModel
+
+    path = Path(folder)
+    metrics = read_metrics(path)
+    frame = read_timeseries(path)
+    robot = RobotModel.from_urdf(get(read_scenario(path), "robot.urdf"))
+    motors = [f"{signal}.m{i + 1}" for signal in _MOTOR_SIGNALS for i in range(robot.nq)]
+    missing = [c for c in ("t", *motors, *_WAFER_COLUMNS) if c not in frame.columns]
+    if missing:
+        raise InputError(f"result: {str(path)!r} has no time series {', '.join(missing)}")
+    try:
+        data = frame[["t", *motors, *_WAFER_COLUMNS]].to_numpy(dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"result: {str(path)!r}: the time series holds values that aren't numbers") from None
+    t = data[:, 0]
+    if len(t) < 2 or not np.all(np.isfinite(data)) or np.any(np.diff(t) <= 0):
+        raise InputError(
+            f"result: {str(path)!r}: the time series needs ≥ 2 finite samples at increasing times"
+        )
+    nq = robot.nq
+    return Recording(
+        folder=path,
+        label=str(metrics.get("feedback") or path.name),
+        robot=robot,
+        t=t,
+        theta_rotor=data[:, 1 : 1 + nq],
+        theta_link=data[:, 1 + nq : 1 + 2 * nq],
+        wafer=data[:, 1 + 2 * nq : 3 + 2 * nq],
+        wafer_ref=data[:, 3 + 2 * nq : 5 + 2 * nq],
+    )

@@ -193,6 +193,14 @@ def test_repeated_variants_get_their_own_robot(results: dict[str, Path]) -> None
     assert [r.label for r in recordings] == ["conventional", "conventional-2", "conventional-3"]
 
 
+def test_results_are_read_by_ddrobot_results(results: dict[str, Path]) -> None:
+    from ddrobot import results as res
+
+    assert playback.Recording is res.Recording and playback.read_recording is res.read_recording
+    rec = res.read_recording(results["model-correction"])
+    assert rec.label == "model-correction" and rec.theta_rotor.shape == (len(rec.t), rec.robot.nq)
+
+
 # --------------------------------------------------------------------------- bad input
 def _copy(result: Path, dst: Path) -> Path:
     shutil.copytree(result, dst)

@@ -35,6 +35,18 @@ class DisturbanceObserver:
         observer (d_hat is exactly 0).
     dt : float
         Sampling period (s).
+
+    Examples
+    --------
+    A velocity growing at 2 rad/s² that the controller did not command (v = 0) is a constant
+    disturbance of 2 rad/s²; a 5 Hz observer finds it:
+
+    >>> import numpy as np
+    >>> dob = DisturbanceObserver(bandwidth=2 * np.pi * 5, dt=5e-4)
+    >>> t = np.arange(4000)[:, None] * 5e-4
+    >>> d_hat = dob.run(2.0 * t, np.zeros_like(t))
+    >>> round(float(d_hat[0, 0]), 6), round(float(d_hat[-1, 0]), 6)
+    (0.0, 2.0)
     """
 
     bandwidth: ArrayLike

@@ -57,6 +57,18 @@ class LowPassFilter(_SignalFilter):
         Sampling period (s).
     prewarp : bool
         Pre-warp the bilinear transform at ``omega``.
+
+    Examples
+    --------
+    A 20 Hz filter sampled at 2 kHz follows a unit step with unity DC gain:
+
+    >>> import numpy as np
+    >>> lowpass = LowPassFilter(omega=2 * np.pi * 20, zeta=0.7, dt=5e-4)
+    >>> u = np.zeros((2000, 1))
+    >>> u[10:] = 1.0
+    >>> y = lowpass.run(u)
+    >>> y.shape, float(y[9, 0]), round(float(y[-1, 0]), 6)
+    ((2000, 1), 0.0, 1.0)
     """
 
     omega: ArrayLike

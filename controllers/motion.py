@@ -109,6 +109,23 @@ class MotionController:
         Disturbance observer; None for none.
     torque_limit : float or array_like of shape (n,), optional
         Saturation level per motor (N m), > 0; None for no limit.
+
+    Examples
+    --------
+    One tick on a unit-mass model: 10 mrad of error on motor 1 asks for more than the 5 N m limit.
+
+    >>> import numpy as np
+    >>> class UnitMass:
+    ...     def mass_matrix(self, theta):
+    ...         return np.eye(len(theta))
+    ...     def bias(self, theta, dtheta):
+    ...         return np.zeros(len(theta))
+    >>> controller = MotionController(UnitMass(), Gains.from_bandwidth(2 * np.pi * 8), torque_limit=5.0)
+    >>> state = controller.reset(np.zeros(2))
+    >>> zero = np.zeros(2)
+    >>> out = controller.step(state, zero, zero, np.array([0.01, 0.0]), zero, zero)
+    >>> out.tau.tolist(), out.saturated.tolist(), bool(np.allclose(state.v_prev, out.v))
+    ([5.0, 0.0], [True, False], True)
     """
 
     dynamics: Dynamics

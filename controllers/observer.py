@@ -42,6 +42,17 @@ class StateObserver:
         Observer damping ratio zo, > 0.
     dt : float
         Sampling period (s).
+
+    Examples
+    --------
+    The observed velocity x2 of an encoder angle ramping at 0.3 rad/s (no commanded acceleration):
+
+    >>> import numpy as np
+    >>> observer = StateObserver(omega=2 * np.pi * 40, zeta=0.7, dt=5e-4)
+    >>> t = np.arange(2000)[:, None] * 5e-4
+    >>> out = observer.run(1.0 + 0.3 * t, np.zeros_like(t))
+    >>> bool(np.allclose(out.angle[-1], 1.0 + 0.3 * t[-1])), round(float(out.velocity[-1, 0]), 6)
+    (True, 0.3)
     """
 
     omega: ArrayLike

@@ -150,6 +150,32 @@ class VelocityEstimator:
         All estimators as one system: inputs [theta, v_prev], outputs [raw, filtered, observed,
         synthetic] (+ [notch] with a notch filter), e.g. for frequency-domain analysis; its
         wiring by signal name is :meth:`connection_table`.
+
+    Examples
+    --------
+    Every estimate of an encoder angle ramping at 0.3 rad/s, and how the blocks are connected:
+
+    >>> import numpy as np
+    >>> dt = 5e-4
+    >>> observer = StateObserver(2 * np.pi * 40, 0.7, dt)
+    >>> estimator = VelocityEstimator(observer, LowPassFilter(2 * np.pi * 20, 0.7, dt))
+    >>> t = np.arange(2000)[:, None] * dt
+    >>> est = estimator.run(1.0 + 0.3 * t, np.zeros_like(t))
+    >>> [round(float(e[-1, 0]), 6) for e in (est.raw, est.filtered, est.observed, est.synthetic)]
+    [0.3, 0.3, 0.3, 0.3]
+    >>> print(estimator.connection_table())
+    block                  input      from
+    -----------------------------------------------------
+    derivative             theta      theta
+    filter F               u          raw
+    observer               theta      theta
+    observer               v          v_prev
+    filter F (correction)  u          raw - x2
+    output                 raw        raw
+    output                 filtered   F_raw
+    output                 observed   x2
+    output                 synthetic  x2 + F_raw_minus_x2
+    signals: theta, v_prev, raw, F_raw, x1, x2, F_raw_minus_x2
     """
 
     observer: StateObserver

@@ -61,6 +61,16 @@ class RobotModel:
 
     Build with :meth:`from_urdf`. The Pinocchio model is treated as immutable; a private
     ``pin.Data`` is scratch space only. Angles in rad, torques in N m, inertias in kg m².
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> robot = RobotModel.from_urdf()  # the bundled wafer handler
+    >>> robot.nq, robot.spec.drive, robot.spec.tool_frame
+    (2, 'absolute', 'wafer')
+    >>> M = robot.mass_matrix(np.array([0.3, -0.3]))
+    >>> M.shape, bool(np.allclose(M, M.T)), bool(np.all(np.linalg.eigvalsh(M) > 0))
+    ((2, 2), True, True)
     """
 
     def __init__(self, spec: ModelSpec) -> None:

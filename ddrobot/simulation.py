@@ -174,6 +174,17 @@ def simulate(
     keep_timeseries : bool
         Build the per-tick DataFrame (``False``: metrics only, as sweeps need; ``timeseries`` is
         then None).
+
+    Examples
+    --------
+    The paper's radial move, shortened to 0.1 s of motion and 0.05 s of settling:
+
+    >>> from ddrobot import scenario as sc
+    >>> run = simulate(sc.resolve(None, {"trajectory.duration_s": 0.1, "trajectory.settle_s": 0.05}))
+    >>> run.metrics["feedback"], run.metrics["diverged"], len(run.timeseries)
+    ('model-correction', False, 301)
+    >>> round(float(run.timeseries["t"].iloc[-1]), 6)
+    0.15
     """
     wall0 = time.perf_counter()
     c, sim, traj = scenario["controller"], scenario["sim"], scenario["trajectory"]

@@ -545,6 +545,20 @@ def run_sweep(
 
     The embedded cluster spawns worker processes: a script calling this needs the usual
     ``if __name__ == "__main__":`` guard (a notebook does not).
+
+    Examples
+    --------
+    Two feedback variants at two payloads (four cases; not run here, as it starts a cluster):
+
+    >>> spec = {
+    ...     "set": {"trajectory.duration_s": 0.2},
+    ...     "grid": {"controller.feedback": ["model-correction", "conventional"],
+    ...              "plant.payload.mass": [0.0, 0.5]},
+    ... }
+    >>> len(load_spec(spec).cases())
+    4
+    >>> table = run_sweep(spec, "out/feedback_payload", workers=2)  # doctest: +SKIP
+    >>> table[["controller.feedback", "plant.payload.mass", "tracking_error_rms.m1"]]  # doctest: +SKIP
     """
     return execute(spec, out, **options).table
 

@@ -16,33 +16,12 @@ from typing import Any
 
 from ddrobot.atomic import atomic_write_text
 from ddrobot.claims import PLACE_KEYS, PLACE_LABELS, PLACES, THRESHOLDS, evaluate_claims, headline
+from ddrobot.html_page import fmt, page, table
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.metrics import ESTIMATES, MOVE_AND_SETTLE_BAND_M, RIGID_BAND_HZ, SETTLE_BAND_M
 from ddrobot.results import read_scenario
 
 __all__ = ["render", "write_report"]
-
-CSS = """
-body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;color:#222;line-height:1.4}
-table{border-collapse:collapse;margin:1em 0;font-size:13px;display:block;overflow-x:auto}
-td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
-th{background:#f3f3f3}td.l,th.l{text-align:left}
-.ok{color:#0a0;font-weight:bold}.fail{color:#c00;font-weight:bold}
-.headline{border-left:4px solid #c60;background:#fff8f0;padding:0.5em 1em}
-img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}
-code{background:#f3f3f3;padding:1px 4px}
-"""
-
-
-def _fmt(v: Any, scale: float = 1.0, digits: int = 3) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, list):
-        return ", ".join(_fmt(x, scale, digits) for x in v)
-    return f"{scale * v:.{digits}g}"
-
 
 def _verdict(holds: bool) -> str:
     return '<span class="ok">holds</span>' if holds else '<span class="fail">fails</span>'
@@ -50,17 +29,6 @@ def _verdict(holds: bool) -> str:
 
 def _stable(stable: bool) -> str:
     return '<span class="ok">stable</span>' if stable else '<span class="fail">unstable</span>'
-
-
-def _table(header: list[str], rows: list[list[str]], left: tuple[int, ...] = (0,)) -> str:
-    head = "".join(f'<th class="{"l" if i in left else ""}">{h}</th>' for i, h in enumerate(header))
-    body = "".join(
-        "<tr>"
-        + "".join(f'<td class="{"l" if i in left else ""}">{c}</td>' for i, c in enumerate(r))
-        + "</tr>"
-        for r in rows
-    )
-    return f"<table><tr>{head}</tr>{body}</table>"
 
 
 def _hz(values: list[float]) -> str:
@@ -71,8 +39,8 @@ def _place_line(claim: dict[str, Any]) -> str:
     place = claim["place"]
     return (
         f"Tracking improvement {PLACE_LABELS[place]} ({html.escape(claim['measured'])}), conventional / "
-        f"model correction: RMS {_fmt(claim['rms'])} (threshold ≥ {claim['rms_threshold']:g}): "
-        f"{_verdict(claim['holds'])}; peak {_fmt(claim['peak'])} (threshold ≥ {claim['peak_threshold']:g}): "
+        f"model correction: RMS {fmt(claim['rms'])} (threshold ≥ {claim['rms_threshold']:g}): "
+        f"{_verdict(claim['holds'])}; peak {fmt(claim['peak'])} (threshold ≥ {claim['peak_threshold']:g}): "
         f"{_verdict(claim['peak_holds'])}"
     )
 
@@ -109,10 +77,10 @@ def _claim_lines(claims: dict[str, Any], variants: dict[str, Any]) -> str:
     free = mc.get("natural_frequencies_hz", {}).get("free", [])
     items = [_place_line(claims[k]) for k in PLACE_KEYS.values() if k in claims]
     items += [
-        f"Synthetic velocity error / min(filtered, observed): {_fmt(sv['value'])} "
+        f"Synthetic velocity error / min(filtered, observed): {fmt(sv['value'])} "
         f"(threshold &lt; {sv['threshold']:g}): {_verdict(sv['holds'])}",
         f"The same against the rigid-body velocity (rotor velocity low-passed at {RIGID_BAND_HZ:g} Hz, zero "
-        f"phase): {_fmt(svr['value'])}: {_verdict(svr['holds'])}. The difference between the two is the "
+        f"phase): {fmt(svr['value'])}: {_verdict(svr['holds'])}. The difference between the two is the "
         f"rotor's vibration at its motor-side resonances ({_hz(free)} at mid-stroke), excited by encoder "
         "noise through the loop: every band-limited estimator misses it, by design, and it sets a floor "
         "under all of their errors.",
@@ -123,7 +91,7 @@ def _claim_lines(claims: dict[str, Any], variants: dict[str, Any]) -> str:
         what = (
             "diverged"
             if rv["diverged"]
-            else f"RMS error {_fmt(rv['rms_vs_model_correction'])}× model correction"
+            else f"RMS error {fmt(rv['rms_vs_model_correction'])}× model correction"
         )
         items.append(
             f"Raw-velocity feedback vibrates or diverges ({what}; threshold ≥ {rv['threshold']:g}×): "
@@ -134,15 +102,15 @@ def _claim_lines(claims: dict[str, Any], variants: dict[str, Any]) -> str:
         st = vs["settling_time_s"]
         items.append(
             "No more residual vibration than conventional after the move (wafer distance to the target, "
-            f"RMS after the move): conventional / model correction {_fmt(vs['post_move_rms_ratio'])} (peak "
-            f"{_fmt(vs['post_move_peak_ratio'])}; threshold ≥ {vs['threshold']:g}, assumed: the paper gives "
+            f"RMS after the move): conventional / model correction {fmt(vs['post_move_rms_ratio'])} (peak "
+            f"{fmt(vs['post_move_peak_ratio'])}; threshold ≥ {vs['threshold']:g}, assumed: the paper gives "
             f"no number), and settling into {1e3 * SETTLE_BAND_M:g} mm no later "
-            f"({_fmt(st['model-correction'], 1e3)} ms vs {_fmt(st['conventional'], 1e3)} ms after the move): "
+            f"({fmt(st['model-correction'], 1e3)} ms vs {fmt(st['conventional'], 1e3)} ms after the move): "
             f"{_verdict(vs['holds'])}"
         )
     if "load_disturbance" in claims:
         ld = claims["load_disturbance"]
-        ratios = ", ".join(f"{html.escape(k)} {_fmt(v)}" for k, v in ld["peak_deviation_ratio"].items())
+        ratios = ", ".join(f"{html.escape(k)} {fmt(v)}" for k, v in ld["peak_deviation_ratio"].items())
         items.append(
             "Load-torque disturbance rejected no worse than by the conventional loop (peak wafer deviation, "
             f"conventional / model correction: {ratios}; threshold ≥ {ld['threshold']:g}, assumed): "
@@ -151,7 +119,7 @@ def _claim_lines(claims: dict[str, Any], variants: dict[str, Any]) -> str:
     if "no_slip" in claims:
         ns = claims["no_slip"]
         margins = ", ".join(
-            f"{k} {_fmt(v, digits=2)} m/s² ({_fmt(100 * ns['margin_ratio'][k], digits=2)} %)"
+            f"{k} {fmt(v, digits=2)} m/s² ({fmt(100 * ns['margin_ratio'][k], digits=2)} %)"
             for k, v in ns["margin_mps2"].items()
         )
         items.append(
@@ -164,15 +132,15 @@ def _claim_lines(claims: dict[str, Any], variants: dict[str, Any]) -> str:
 def _variant_table(variants: dict[str, dict[str, Any]]) -> str:
     rows = [
         [
-            name, _fmt(m["tracking_error_rms"], 1e3), _fmt(m["tracking_error_peak"], 1e3),
-            _fmt(m.get("link_tracking_error_rms"), 1e3), _fmt(m.get("wafer_error_rms_m"), 1e3),
-            _fmt(m["wafer_error_peak_m"], 1e3), _fmt(m["settling_time_s"], 1e3),
-            _fmt(m["move_and_settle_time_s"]), _fmt(m["peak_twist_rad"], 1e3), _fmt(m["rms_torque"]),
-            _fmt(m["peak_wafer_acceleration"], digits=4), _fmt(m["diverged"]),
+            name, fmt(m["tracking_error_rms"], 1e3), fmt(m["tracking_error_peak"], 1e3),
+            fmt(m.get("link_tracking_error_rms"), 1e3), fmt(m.get("wafer_error_rms_m"), 1e3),
+            fmt(m["wafer_error_peak_m"], 1e3), fmt(m["settling_time_s"], 1e3),
+            fmt(m["move_and_settle_time_s"]), fmt(m["peak_twist_rad"], 1e3), fmt(m["rms_torque"]),
+            fmt(m["peak_wafer_acceleration"], digits=4), fmt(m["diverged"]),
         ]
         for name, m in variants.items()
     ]  # fmt: skip
-    return _table(
+    return table(
         ["variant", "rotor tracking RMS [mrad]", "rotor tracking peak [mrad]", "link tracking RMS [mrad]",
          "wafer error RMS [mm]", "wafer error peak [mm]", f"settling ({1e3 * SETTLE_BAND_M:g} mm) [ms]",
          f"move+settle ({1e6 * MOVE_AND_SETTLE_BAND_M:g} µm) [s]",
@@ -189,8 +157,8 @@ def _velocity_table(variants: dict[str, dict[str, Any]]) -> str:
             ("velocity_error_rms_rigid", "rigid-body"),
         ):
             v = m[key]
-            rows.append([f"{name} ({label})", *(_fmt(v.get(e)) for e in ESTIMATES)])
-    return _table(["run (reference)", *ESTIMATES], rows)
+            rows.append([f"{name} ({label})", *(fmt(v.get(e)) for e in ESTIMATES)])
+    return table(["run (reference)", *ESTIMATES], rows)
 
 
 def _delay_table(variants: dict[str, dict[str, Any]]) -> str:
@@ -199,8 +167,8 @@ def _delay_table(variants: dict[str, dict[str, Any]]) -> str:
         d = m.get("velocity_delay_ms")
         if d is None:
             continue
-        rows.append([name, *(_fmt(d.get(e), digits=2) for e in ESTIMATES)])
-    return _table(["run", *ESTIMATES], rows) if rows else ""
+        rows.append([name, *(fmt(d.get(e), digits=2) for e in ESTIMATES)])
+    return table(["run", *ESTIMATES], rows) if rows else ""
 
 
 def _stability_table(loops: dict[str, dict[str, Any]], variants: dict[str, dict[str, Any]]) -> str:
@@ -212,9 +180,9 @@ def _stability_table(loops: dict[str, dict[str, Any]], variants: dict[str, dict[
         rows.append([
             name, _stable(loop["stable"]), f"{loop['spectral_radius']:.5f}",
             "—" if worst is None else f"{worst['frequency_hz']:.1f} Hz, ζ = {worst['damping']:.4f}",
-            sim, _fmt(m.get("tracking_error_rms"), 1e3),
+            sim, fmt(m.get("tracking_error_rms"), 1e3),
         ])  # fmt: skip
-    return _table(
+    return table(
         [
             "feedback",
             "linear loop",
@@ -234,10 +202,10 @@ def _robustness_table(rows: list[dict[str, Any]]) -> str:
         cells = [html.escape(row["name"])]
         for key in PLACE_KEYS.values():
             claim = c.get(key)
-            cells += ["—", "—"] if claim is None else [_fmt(claim["rms"]), _verdict(claim["holds"])]
+            cells += ["—", "—"] if claim is None else [fmt(claim["rms"]), _verdict(claim["holds"])]
         ti, sv = c["tracking_improvement"], c["synthetic_vs_best_other"]
-        cells += [_fmt(ti["peak"]), _verdict(ti["peak_holds"]), _fmt(sv["value"]), _verdict(sv["holds"]),
-                  _fmt(row["conventional"]["diverged"])]  # fmt: skip
+        cells += [fmt(ti["peak"]), _verdict(ti["peak_holds"]), fmt(sv["value"]), _verdict(sv["holds"]),
+                  fmt(row["conventional"]["diverged"])]  # fmt: skip
         out.append(cells)
     rms, peak, syn = THRESHOLDS["tracking_rms"], THRESHOLDS["tracking_peak"], THRESHOLDS["synthetic_ratio"]
     header = ["case"]
@@ -250,7 +218,7 @@ def _robustness_table(rows: list[dict[str, Any]]) -> str:
         f"&lt; {syn:g}",
         "conventional diverged",
     ]
-    return _table(header, out)
+    return table(header, out)
 
 
 def _edges(keys: list[str]) -> str:
@@ -276,19 +244,19 @@ def _fair_section(fair: dict[str, Any] | None) -> str:
         best = "none admissible" if f["best"] is None else _grid_point(f["best"])
         edge = _edges(f.get("best_on_grid_edge", []))
         rows.append([
-            variant, best, edge, _fmt(f.get("spectral_radius"), digits=5),
-            _fmt(f.get("tracking_error_rms"), 1e3),
-            _fmt(f.get("wafer_error_rms_m"), 1e3),
-            "—" if variant == "model-correction" else _fmt(f["ratio"]),
-            "—" if variant == "model-correction" else _fmt(f.get("ratio_best_vs_best")),
+            variant, best, edge, fmt(f.get("spectral_radius"), digits=5),
+            fmt(f.get("tracking_error_rms"), 1e3),
+            fmt(f.get("wafer_error_rms_m"), 1e3),
+            "—" if variant == "model-correction" else fmt(f["ratio"]),
+            "—" if variant == "model-correction" else fmt(f.get("ratio_best_vs_best")),
             str(f["admissible"]), str(f.get("linearly_unstable", "—")),
         ])  # fmt: skip
         bw = f.get("best_for_wafer")
         if bw is not None:
             wafer_rows.append([
                 variant, _grid_point(bw["best"]), _edges(bw["best_on_grid_edge"]),
-                _fmt(bw["wafer_error_rms_m"], 1e3), _fmt(bw["tracking_error_rms"], 1e3),
-                "—" if variant == "model-correction" else _fmt(f.get("wafer_ratio_best_for_wafer")),
+                fmt(bw["wafer_error_rms_m"], 1e3), fmt(bw["tracking_error_rms"], 1e3),
+                "—" if variant == "model-correction" else fmt(f.get("wafer_ratio_best_for_wafer")),
             ])  # fmt: skip
     protocol = fair.get("protocol_ratio")
     return (
@@ -296,11 +264,11 @@ def _fair_section(fair: dict[str, Any] | None) -> str:
         "lowest worst-motor RMS rotor tracking error among runs that neither diverge nor saturate (a run "
         "stops at its first clipped torque) and whose linearized closed loop is stable (max |z| &lt; 1). "
         "Model correction at the shared defaults has worst-motor RMS "
-        f"{_fmt(fair['model_correction_worst_rms'], 1e3)} "
-        f"mrad; under the shared-gain protocol conventional / model correction is {_fmt(protocol)} on this "
+        f"{fmt(fair['model_correction_worst_rms'], 1e3)} "
+        f"mrad; under the shared-gain protocol conventional / model correction is {fmt(protocol)} on this "
         "measure. Ratios: a tuned baseline over model correction at its defaults, and over model correction "
         "at its own best grid point (best vs best).</p>"
-        + _table(
+        + table(
             [
                 "loop",
                 "best grid point",
@@ -318,7 +286,7 @@ def _fair_section(fair: dict[str, Any] | None) -> str:
         + (
             "<p>The same admissible runs, each loop's best for the wafer instead (lowest wafer RMS error; "
             "ratio: baseline / model correction, both so tuned):</p>"
-            + _table(
+            + table(
                 [
                     "loop",
                     "best grid point",
@@ -383,7 +351,7 @@ def _estimator_section(est: dict[str, Any] | None, figure: str | None, folder: P
         f"<p>Each estimate over the true velocity of a rigid axis at rest at r = {MID_STROKE_RADIUS:g} m, "
         "with "
         f"the controller's model against the truth (mass-matrix ratio {ratio}; <code>ddrobot "
-        "analyze</code>).</p>" + text + _table(head, rows) + (_image(folder, figure) if figure else "")
+        "analyze</code>).</p>" + text + table(head, rows) + (_image(folder, figure) if figure else "")
     )
 
 
@@ -402,12 +370,12 @@ def _load_section(load: dict[str, Any] | None, figure: str | None, folder: Path)
         ov = {k.split(".")[-1]: v for k, v in exp["overrides"].items()}
         what = []
         if any(ov.get("load_torque", [])):
-            what.append(f"step of {_fmt(ov['load_torque'])} N m")
+            what.append(f"step of {fmt(ov['load_torque'])} N m")
         if any(ov.get("sine_amplitude", [])):
-            what.append(f"sine of {_fmt(ov['sine_amplitude'])} N m at {ov['sine_frequency_hz']:g} Hz")
+            what.append(f"sine of {fmt(ov['sine_amplitude'])} N m at {ov['sine_frequency_hz']:g} Hz")
         rows = [
-            [v, _fmt(r["peak_deviation_m"], 1e3), _fmt(r["rms_deviation_m"], 1e3), _fmt(r["peak_time_s"]),
-             _fmt(r["recovery_time_s"], 1e3), _fmt(r["diverged"])]
+            [v, fmt(r["peak_deviation_m"], 1e3), fmt(r["rms_deviation_m"], 1e3), fmt(r["peak_time_s"]),
+             fmt(r["recovery_time_s"], 1e3), fmt(r["diverged"])]
             for v, r in exp["variants"].items()
         ]  # fmt: skip
         header = [
@@ -421,7 +389,7 @@ def _load_section(load: dict[str, Any] | None, figure: str | None, folder: Path)
         start = ov.get("start_s", 0.0)
         parts.append(
             f"<h3>{html.escape(name)}: {' + '.join(what)} (motor 1, 2), from t = {start:g} s</h3>"
-            + _table(header, rows)
+            + table(header, rows)
         )
     if figure:
         parts.append(_image(folder, figure))
@@ -435,8 +403,8 @@ def _slip_section(variants: dict[str, dict[str, Any]]) -> str:
     limit = mc["wafer_acceleration_limit"]
     ref = mc.get("reference_wafer_acceleration_peak")
     rows = [
-        [v, _fmt(m["peak_wafer_acceleration"], digits=4), _fmt(m["slip_margin_mps2"], digits=3),
-         _fmt(100 * m["slip_margin_ratio"], digits=3), _fmt(m["wafer_slip"])]
+        [v, fmt(m["peak_wafer_acceleration"], digits=4), fmt(m["slip_margin_mps2"], digits=3),
+         fmt(100 * m["slip_margin_ratio"], digits=3), fmt(m["wafer_slip"])]
         for v, m in variants.items()
     ]  # fmt: skip
     slipping = [v for v, m in variants.items() if m["wafer_slip"]]
@@ -457,7 +425,7 @@ def _slip_section(variants: dict[str, dict[str, Any]]) -> str:
     return (
         f"<p>A wafer held by friction slips when its acceleration exceeds μg = {limit:.3f} m/s²: {verdict}; "
         f"the variants other than raw end {lo:+.2f} % to {hi:+.2f} % from the limit (margin / μg; negative = "
-        f"beyond it).{ref_text}</p>" + _table(header, rows)
+        f"beyond it).{ref_text}</p>" + table(header, rows)
     )
 
 
@@ -500,7 +468,7 @@ def _scenario_table(scenario: dict[str, Any], comments: dict[str, str]) -> str:
                 rows.append([f"<code>{prefix}{k}</code>", html.escape(json.dumps(v)), html.escape(note)])
 
     walk(scenario, "")
-    return _table(["key", "value", "unit, range and source (the scenario file's comment)"], rows, left=(0, 2))
+    return table(["key", "value", "unit, range and source (the scenario file's comment)"], rows, left=(0, 2))
 
 
 def _image(folder: Path, name: str) -> str:
@@ -545,8 +513,6 @@ def render(folder: Path) -> str:
     run_s = mc["sim_time_s"]
     free = mc.get("natural_frequencies_hz", {}).get("free", [])
     parts = [
-        "<!doctype html><html><head><meta charset='utf-8'><title>ddrobot: model correction control"
-        f"</title><style>{CSS}</style></head><body>",
         "<h1>Model correction control of a direct-drive wafer handler</h1>",
         '<div class="headline">'
         + "".join(f"<p>{html.escape(s)}</p>" for s in headline(claims, fair))
@@ -612,9 +578,8 @@ def render(folder: Path) -> str:
         _fair_section(fair),
         "<h2>Scenario</h2>",
         _scenario_table(scenario, comments),
-        "</body></html>",
     ]
-    return "\n".join(parts)
+    return page("ddrobot: model correction control", parts)
 
 
 def write_report(folder: Path) -> Path:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,6 +19,7 @@ import pandas as pd
 
 from ddrobot.atomic import atomic_write_text
 from ddrobot.errors import InputError
+from ddrobot.html_page import fmt, page, table, text
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -30,24 +30,13 @@ VARIANT = "variant"  # the column holding each row's variant label
 LOG_SPAN = 20.0  # a metric (or an axis) spanning more than this factor is drawn on a log scale
 PLATEAU_GAIN = 0.10  # a metric "stops improving" where each further step gains less than 10 %
 
-CSS = """body{font-family:sans-serif;max-width:75em;margin:2em auto;color:#222}
-table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:.25em .6em;text-align:right}
-th{background:#eee}td.l,th.l{text-align:left}img{max-width:100%}pre{background:#f6f6f6;padding:1em}"""
-
-
 def _fmt(value: Any) -> str:
-    if isinstance(value, float | np.floating):
-        return "—" if math.isnan(value) else f"{value:.4g}"
-    return str(value)
+    return fmt(value, digits=4)
 
 
 def _html_table(frame: pd.DataFrame) -> str:
-    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in frame.columns)
-    rows = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in row) + "</tr>"
-        for row in frame.itertuples(index=False)
-    )
-    return f"<table><tr>{head}</tr>{rows}</table>"
+    header = [text(c) for c in frame.columns]
+    return table(header, [[text(_fmt(v)) for v in row] for row in frame.itertuples(index=False)], left=())
 
 
 def _figure(width: float, height: float) -> Figure:
@@ -183,7 +172,8 @@ def _plateaus(ok: pd.DataFrame, axis: Axis, metrics: list[str]) -> pd.DataFrame:
         row = {VARIANT: variant}
         for metric in metrics:
             at = plateau(group.groupby(axis.name)[metric].mean())
-            row[metric] = "still improving" if at is None else _fmt(at)
+            whole = at is not None and float(at).is_integer()
+            row[metric] = "still improving" if at is None else _fmt(int(at) if whole else at)
         rows.append(row)
     return pd.DataFrame(rows, columns=[VARIANT, *metrics])
 
@@ -211,10 +201,9 @@ def render_summary(table: pd.DataFrame, sweep: SweepSpec) -> str:
     counts = table["status"].value_counts()
     status = ", ".join(f"{counts.get(s, 0)} {s}" for s in ("ok", "diverged", "failed"))
     others = table[table["status"] != "ok"][["case_id", *sweep.columns, "status", "message"]]
-    title = html.escape(sweep.description or "ddrobot sweep")
+    title = sweep.description or "ddrobot sweep"
     parts = [
-        f"<!doctype html><html><head><meta charset='utf-8'><title>{title}</title><style>{CSS}</style>"
-        f"</head><body><h1>{title}</h1>",
+        f"<h1>{text(title)}</h1>",
         f"<p>{len(table)} cases: {status}. Swept: "
         + html.escape(", ".join(_axis_label(a) for a in sweep.axes) or "nothing")
         + (f"; {sweep.repeats} seeds per point (averaged)" if sweep.repeats > 1 else "")
@@ -239,9 +228,8 @@ def render_summary(table: pd.DataFrame, sweep: SweepSpec) -> str:
         parts += ["<h2>Cases that did not finish ok</h2>", _html_table(others)]
     parts += [
         f"<details><summary>Resolved spec</summary><pre>{html.escape(sweep.to_toml())}</pre></details>",
-        "</body></html>",
     ]
-    return "\n".join(parts)
+    return page(title, parts)
 
 
 def write_summary(table: pd.DataFrame, sweep: SweepSpec, path: Path) -> None:

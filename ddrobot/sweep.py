@@ -465,6 +465,12 @@ def _run_cases(cases: list[Case], results: Path, client: Client, total: int, pro
             if future.status == "cancelled":
                 raise ClusterLost(f"sweep: the cluster dropped case {group[0].case_id} (scheduler lost?); "
                                    "rerun to resume")  # fmt: skip
+            if future.status not in ("finished", "error"):
+                # its result was lost with a worker before it was gathered: the scheduler computes
+                # it again, so wait for it again
+                by_key[future.key] = group
+                pending.add(future)
+                continue
             if future.status == "finished":
                 outcomes = future.result()
             else:  # e.g. KilledWorker: the batch crashed its worker every time it ran

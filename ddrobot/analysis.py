@@ -29,7 +29,7 @@ from controllers import FEEDBACK_VARIANTS, DiscreteSystem
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
 from ddrobot.kinematics import MID_STROKE_RADIUS
-from ddrobot.plant import Friction
+from ddrobot.plant import Friction, LoadDisturbance
 from ddrobot.results import write_json
 from ddrobot.simulation import build_plant, build_robot, build_servo
 
@@ -37,6 +37,8 @@ __all__ = [
     "ESTIMATE_NAMES",
     "analyze",
     "closed_loop_poles",
+    "compliance",
+    "compliance_figure",
     "estimator_error_summary",
     "estimator_response",
     "linear_loop",
@@ -80,11 +82,8 @@ def estimator_response(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[s
     return out
 
 
-def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """The scenario's loop linearized at rest at mid-stroke and cut at the torque commands.
-
-    Returns (A, B, C, dt): X⁺ = A X + B w, τ = C X, closed by w = τ (see :func:`_loop`).
-    """
+def _linearized(scenario: dict[str, Any]) -> dict[str, Any]:
+    """The plant linearized at rest at mid-stroke (viscous friction only) and the servo."""
     plant = build_plant(scenario)
     viscous = plant.params.friction.viscous if plant.params.friction is not None else np.zeros(plant.n)
     linear = dataclasses.replace(
@@ -93,18 +92,61 @@ def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.nd
     )  # fmt: skip
     n = plant.n
     theta0 = plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
-    a = linear.linearize(theta0)
     y0 = linear.initial_state(theta0)
     # ∂rhs/∂τ; with a current-loop lag the command enters through the lag state, as the rhs has it
     b = np.column_stack([(linear.rhs(0.0, y0, e) - linear.rhs(0.0, y0, -e)) / 2 for e in np.eye(n)])
-    c = np.zeros((n, len(y0)))
-    c[:, :n] = np.eye(n)
     servo = build_servo(scenario, build_robot(scenario, controller=True))
     if servo.estimator.feedback != "notch":  # its unused poles would pollute the list
         servo = dataclasses.replace(servo, estimator=dataclasses.replace(servo.estimator, notch=None))
-    dt = servo.dt
-    phi, gamma, *_ = signal.cont2discrete((a, b, c, np.zeros((n, n))), dt, method="zoh")
-    return (*_loop(phi, gamma, servo, theta0, n, scenario["controller"]["delay_samples"]), dt)
+    return {"plant": plant, "linear": linear, "theta0": theta0, "y0": y0, "a": linear.linearize(theta0),
+            "b": b, "servo": servo, "n": n}  # fmt: skip
+
+
+def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The scenario's loop linearized at rest at mid-stroke and cut at the torque commands.
+
+    Returns (A, B, C, dt): X⁺ = A X + B w, τ = C X, closed by w = τ (see :func:`_loop`).
+    """
+    lin = _linearized(scenario)
+    n, servo = lin["n"], lin["servo"]
+    c = np.zeros((n, len(lin["y0"])))
+    c[:, :n] = np.eye(n)
+    phi, gamma, *_ = signal.cont2discrete((lin["a"], lin["b"], c, np.zeros((n, n))), servo.dt, method="zoh")
+    delay = scenario["controller"]["delay_samples"]
+    return (*_loop(phi, gamma, servo, lin["theta0"], n, delay), servo.dt)
+
+
+def compliance(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[str, np.ndarray]:
+    """Closed-loop compliance: a load torque on the link side (held over each servo period) to the
+    link-side angle, rad/(N m), ``link`` (F, n, n) [frequency, angle, load], and to the wafer
+    position, m/(N m), ``wafer`` (F, n) [frequency, load] (the wafer Jacobian at mid-stroke)."""
+    lin = _linearized(scenario)
+    n, servo, linear, y0 = lin["n"], lin["servo"], lin["linear"], lin["y0"]
+    zero = np.zeros(n)
+
+    def rhs_with_load(torque: np.ndarray) -> np.ndarray:
+        loaded = dataclasses.replace(
+            linear, params=dataclasses.replace(linear.params, load=LoadDisturbance(torque, 0.0, zero, 0.0))
+        )
+        return loaded.rhs(0.0, y0, zero)
+
+    b_load = np.column_stack([(rhs_with_load(e) - rhs_with_load(-e)) / 2 for e in np.eye(n)])
+    c = np.zeros((n, len(y0)))
+    c[:, :n] = np.eye(n)
+    inputs = np.hstack([lin["b"], b_load])
+    phi, gamma, *_ = signal.cont2discrete((lin["a"], inputs, c, np.zeros((n, 2 * n))), servo.dt, method="zoh")
+    a, b, cmd = _loop(phi, gamma[:, :n], servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
+    closed = a + b @ cmd
+    load_in = np.zeros((len(closed), n))
+    load_in[: len(y0)] = gamma[:, n:]
+    link = linear.link_angle(np.arange(len(y0)))  # the state indices of the link-side angles
+    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * servo.dt)
+    eye = np.eye(len(closed))
+    h = np.linalg.solve(z[:, None, None] * eye - closed, np.broadcast_to(load_in, (len(z), *load_in.shape)))
+    link_response = h[:, link, :]
+    jac = lin["plant"].model.jacobian(lin["theta0"])  # m/rad, wafer (x, y) per motor angle
+    wafer = np.linalg.norm(np.einsum("wk,fkl->fwl", jac, link_response), axis=1)
+    return {"link": link_response, "wafer": wafer}
 
 
 def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
@@ -206,6 +248,31 @@ def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, f
     ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_write(folder / "sensitivity.png", lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def compliance_figure(
+    compliances: dict[str, dict[str, np.ndarray]], freqs_hz: np.ndarray, path: Path
+) -> None:
+    """compliance.png: link-side and wafer compliance of every variant for a load on motor 1."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (link, wafer) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for name, comp in compliances.items():
+        line = link.loglog(freqs_hz, np.abs(comp["link"][:, 0, 0]), label=name)[0]
+        wafer.loglog(freqs_hz, 1e6 * comp["wafer"][:, 0], color=line.get_color())
+    link.set_ylabel("link angle / load [rad/(N m)]")
+    wafer.set_ylabel("wafer / load [µm/(N m)]")
+    wafer.set_xlabel("frequency [Hz]")
+    link.set_title("Compliance: load torque on motor 1's link side (closed loop, mid-stroke)")
+    link.legend(fontsize=8)
+    for ax in (link, wafer):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
 
 
@@ -370,8 +437,20 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     dt = 1.0 / scenario["controller"]["rate_hz"]
     poles, loops, responses = {}, {}, {}
     loop_freqs = np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), 3000)
+    stiffness, compliances = {}, {}
     for fb in FEEDBACK_VARIANTS:
-        a, b, c, _ = linear_loop(sc.resolve(scenario, {"controller.feedback": fb}))
+        variant = sc.resolve(scenario, {"controller.feedback": fb})
+        comp = compliance(variant, loop_freqs)
+        compliances[fb] = comp
+        diag = np.abs(np.diagonal(comp["link"], axis1=1, axis2=2))  # (F, n): load i -> link angle i
+        stiffness[fb] = {
+            "low_frequency_rad_per_nm": diag[0].tolist(),  # at the lowest frequency analysed
+            "peak_rad_per_nm": diag.max(axis=0).tolist(),
+            "peak_hz": loop_freqs[diag.argmax(axis=0)].tolist(),
+            "wafer_peak_m_per_nm": comp["wafer"].max(axis=0).tolist(),
+            "wafer_peak_hz": loop_freqs[comp["wafer"].argmax(axis=0)].tolist(),
+        }
+        a, b, c, _ = linear_loop(variant)
         poles[fb] = scipy.linalg.eigvals(a + b @ c)
         responses[fb] = [loop_response(a, b, c, dt, m, loop_freqs) for m in range(b.shape[1])]
         per_motor = [loop_margins(h, loop_freqs, dt) for h in responses[fb]]
@@ -401,6 +480,7 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
                                    "phase_crossover_hz", "stability_margin")}
             for fb, m in loops.items()
         },  # per variant, [motor 1, motor 2]: dB, deg, ms, Hz, Hz, min |1 + L|; loop broken at the torque
+        "compliance": stiffness,  # load torque on the link side of motor i -> its link angle / the wafer
         "sensitivity": {
             fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
                  "complementary_peak_db": m["complementary_peak_db"]}
@@ -423,6 +503,7 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     _bode_figure(resp, folder / "estimators.png")
     _pole_figure(poles, folder / "poles.png")
     loop_figures(responses, loop_freqs, folder)
+    compliance_figure(compliances, loop_freqs, folder / "compliance.png")
     write_json(folder / "analysis.json", summary)
     return summary
 

@@ -210,7 +210,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(
             f"{name:<17} at 5 Hz: gain {at['gain_db'][0]:+.2f} dB, phase {at['phase_deg'][0]:+.1f}° (motor 1)"
         )
-    print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png, loop.png, sensitivity.png")
+    print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png, loop.png, sensitivity.png, "
+          "compliance.png")
     return 0
 
 

@@ -84,3 +84,24 @@ def test_delay_margin_predicts_where_the_delayed_loop_goes_unstable() -> None:
     )  # fmt: skip
     # both motors are delayed at once in the loop, one at a time in the margin: onset a bit earlier
     assert 0.85 * predicted <= onset <= 1.05 * predicted, (onset, predicted)
+
+
+def test_static_compliance_without_the_disturbance_observer_is_the_inverse_stiffness() -> None:
+    """At rest a link-side load is held by the PD law on the rotor and the drive spring in series:
+    θ_link = ((M̂ Kp)⁻¹ + K⁻¹) τ_load, with M̂ the controller's inertia at mid-stroke."""
+    from ddrobot.analysis import compliance
+    from ddrobot.simulation import build_plant, build_robot, build_servo
+
+    scenario = sc.resolve(sc.load(), {"controller.dob.bandwidth_hz": 0.0})
+    link = compliance(scenario, np.array([0.0]))["link"][0]
+    plant = build_plant(scenario)
+    servo = build_servo(scenario, build_robot(scenario, controller=True))
+    theta0 = plant.model.inverse_kinematics(0.45, 0.0)
+    m_hat = servo.motion.dynamics.mass_matrix(theta0)
+    kp = np.diag(np.broadcast_to(servo.motion.gains.kp, (2,)))
+    expected = np.linalg.inv(m_hat @ kp) + np.diag(1 / plant.flex.stiffness)
+    np.testing.assert_allclose(link.real, expected, rtol=1e-8)
+    assert np.abs(link.imag).max() < 1e-12
+    # with the disturbance observer the low-frequency compliance falls towards zero (integral action)
+    with_dob = compliance(sc.load(), np.array([1e-3, 1e-2]))["link"]
+    assert np.abs(with_dob[0, 0, 0]) < np.abs(with_dob[1, 0, 0]) < expected[0, 0]

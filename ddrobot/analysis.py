@@ -39,6 +39,7 @@ __all__ = [
     "closed_loop_poles",
     "compliance",
     "compliance_figure",
+    "load_step",
     "estimator_error_summary",
     "estimator_response",
     "linear_loop",
@@ -251,6 +252,59 @@ def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, f
     plt.close(fig)
 
 
+def load_step(scenario: dict[str, Any], motor: int = 0, duration_s: float = 0.5) -> dict[str, Any]:
+    """Response of the linearized closed loop to a 1 N m load-torque step on ``motor``'s link side
+    at t = 0 (held from the first servo period on), at rest at mid-stroke.
+
+    Returns ``t`` (s), the link-angle deviation ``link`` (N, n) rad/(N m), the wafer deviation
+    ``wafer`` (N,) m/(N m), and ``peak_wafer_m_per_nm``, ``peak_time_ms``, ``settling_time_ms``
+    (after which the wafer deviation stays within 5 % of its peak around its final value); for a
+    linearly unstable loop ``unstable`` is True and the figures are None.
+    """
+    lin = _linearized(scenario)
+    n, servo, linear, y0 = lin["n"], lin["servo"], lin["linear"], lin["y0"]
+    zero = np.zeros(n)
+    unit = np.eye(n)[motor]
+    loaded = dataclasses.replace(
+        linear, params=dataclasses.replace(linear.params, load=LoadDisturbance(unit, 0.0, zero, 0.0))
+    )
+    b_load = (loaded.rhs(0.0, y0, zero) - linear.rhs(0.0, y0, zero))[:, None]
+    c = np.zeros((n, len(y0)))
+    c[:, :n] = np.eye(n)
+    inputs = np.hstack([lin["b"], b_load])
+    phi, gamma, *_ = signal.cont2discrete((lin["a"], inputs, c, np.zeros((n, n + 1))), servo.dt, method="zoh")
+    a, b, cmd = _loop(phi, gamma[:, :n], servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
+    closed = a + b @ cmd
+    load_in = np.zeros(len(closed))
+    load_in[: len(y0)] = gamma[:, n]
+    ticks = int(round(duration_s / servo.dt)) + 1
+    if np.abs(scipy.linalg.eigvals(closed)).max() > 1.0:  # no steady response to speak of
+        nothing = np.full((ticks, n), np.nan)
+        return {"t": np.arange(ticks) * servo.dt, "link": nothing, "wafer": nothing[:, 0], "unstable": True,
+                "peak_wafer_m_per_nm": None, "peak_time_ms": None, "settling_time_ms": None}  # fmt: skip
+    x = np.zeros(len(closed))
+    link_idx = linear.link_angle(np.arange(len(y0)))
+    link = np.empty((ticks, n))
+    for k in range(ticks):
+        link[k] = x[link_idx]
+        x = closed @ x + load_in
+    jac = lin["plant"].model.jacobian(lin["theta0"])
+    wafer = np.linalg.norm(link @ jac.T, axis=1)
+    t = np.arange(ticks) * servo.dt
+    peak = int(np.argmax(wafer))
+    band = 0.05 * wafer[peak]
+    outside = np.nonzero(np.abs(wafer - wafer[-1]) > band)[0]
+    if not len(outside):
+        settle: float | None = float(t[0])
+    else:
+        settle = float(t[outside[-1] + 1]) if outside[-1] + 1 < ticks else None
+    return {
+        "t": t, "link": link, "wafer": wafer, "unstable": False,
+        "peak_wafer_m_per_nm": float(wafer[peak]), "peak_time_ms": 1e3 * float(t[peak]),
+        "settling_time_ms": None if settle is None else 1e3 * float(settle),
+    }  # fmt: skip
+
+
 def compliance_figure(
     compliances: dict[str, dict[str, np.ndarray]], freqs_hz: np.ndarray, path: Path
 ) -> None:
@@ -437,7 +491,7 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     dt = 1.0 / scenario["controller"]["rate_hz"]
     poles, loops, responses = {}, {}, {}
     loop_freqs = np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), 3000)
-    stiffness, compliances = {}, {}
+    stiffness, compliances, steps = {}, {}, {}
     for fb in FEEDBACK_VARIANTS:
         variant = sc.resolve(scenario, {"controller.feedback": fb})
         comp = compliance(variant, loop_freqs)
@@ -450,6 +504,9 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
             "wafer_peak_m_per_nm": comp["wafer"].max(axis=0).tolist(),
             "wafer_peak_hz": loop_freqs[comp["wafer"].argmax(axis=0)].tolist(),
         }
+        step = load_step(variant)
+        keys = ("unstable", "peak_wafer_m_per_nm", "peak_time_ms", "settling_time_ms")
+        steps[fb] = {k: step[k] for k in keys}
         a, b, c, _ = linear_loop(variant)
         poles[fb] = scipy.linalg.eigvals(a + b @ c)
         responses[fb] = [loop_response(a, b, c, dt, m, loop_freqs) for m in range(b.shape[1])]
@@ -481,6 +538,7 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
             for fb, m in loops.items()
         },  # per variant, [motor 1, motor 2]: dB, deg, ms, Hz, Hz, min |1 + L|; loop broken at the torque
         "compliance": stiffness,  # load torque on the link side of motor i -> its link angle / the wafer
+        "load_step": steps,  # 1 N m on motor 1's link side: wafer deviation (m/(N m)), times (ms)
         "sensitivity": {
             fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
                  "complementary_peak_db": m["complementary_peak_db"]}

@@ -105,3 +105,26 @@ def test_static_compliance_without_the_disturbance_observer_is_the_inverse_stiff
     # with the disturbance observer the low-frequency compliance falls towards zero (integral action)
     with_dob = compliance(sc.load(), np.array([1e-3, 1e-2]))["link"]
     assert np.abs(with_dob[0, 0, 0]) < np.abs(with_dob[1, 0, 0]) < expected[0, 0]
+
+
+@pytest.mark.parametrize("feedback", ["model-correction", "observer"])  # conventional: linearly unstable
+def test_load_step_of_the_linear_loop_matches_the_simulation_at_small_amplitude(feedback: str) -> None:
+    from ddrobot.analysis import load_step
+    from ddrobot.simulation import simulate
+
+    rest = {"trajectory.r_start": 0.45, "trajectory.r_end": 0.45, "trajectory.duration_s": 0.01,
+            "trajectory.settle_s": 0.3, "plant.friction.coulomb": 0.0, "plant.ripple.amplitude": 0.0,
+            "sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0,
+            "controller.feedback": feedback}  # fmt: skip
+    scenario = sc.resolve(sc.load(), rest)
+    linear = load_step(scenario, motor=0, duration_s=0.3)
+    amplitude = 0.01  # N m: small, so the loop stays linear (Coulomb friction and ripple are off)
+    run = simulate(sc.resolve(scenario, {"plant.disturbance.load_torque": [amplitude, 0.0]})).timeseries
+    deviation = np.stack([run[f"theta_link.{m}"] - run[f"theta_link.{m}"].iloc[0] for m in ("m1", "m2")],
+                         axis=1)  # fmt: skip
+    n = len(linear["link"])
+    np.testing.assert_allclose(deviation[:n] / amplitude, linear["link"], rtol=0,
+                               atol=1e-4 * np.abs(linear["link"]).max())  # fmt: skip
+    assert not linear["unstable"] and 0 < linear["peak_time_ms"] < 100 and linear["peak_wafer_m_per_nm"] > 0
+    unstable = load_step(sc.resolve(scenario, {"controller.feedback": "conventional"}), duration_s=0.05)
+    assert unstable["unstable"] and unstable["peak_wafer_m_per_nm"] is None

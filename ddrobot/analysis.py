@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -42,7 +42,9 @@ __all__ = [
     "load_step",
     "estimator_error_summary",
     "estimator_response",
+    "LinearLoop",
     "linear_loop",
+    "linear_system",
     "loop_figures",
     "loop_margins",
     "loop_response",
@@ -103,24 +105,26 @@ def _linearized(scenario: dict[str, Any]) -> dict[str, Any]:
             "b": b, "servo": servo, "n": n}  # fmt: skip
 
 
-def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """The scenario's loop linearized at rest at mid-stroke and cut at the torque commands.
+class LinearLoop(NamedTuple):
+    """The loop linearized at rest at mid-stroke, cut at the torque commands (see :func:`_loop`):
+    X⁺ = A X + B w + L τ_load, commands τ = C X, closed by w = τ."""
 
-    Returns (A, B, C, dt): X⁺ = A X + B w, τ = C X, closed by w = τ (see :func:`_loop`).
-    """
-    lin = _linearized(scenario)
-    n, servo = lin["n"], lin["servo"]
-    c = np.zeros((n, len(lin["y0"])))
-    c[:, :n] = np.eye(n)
-    phi, gamma, *_ = signal.cont2discrete((lin["a"], lin["b"], c, np.zeros((n, n))), servo.dt, method="zoh")
-    delay = scenario["controller"]["delay_samples"]
-    return (*_loop(phi, gamma, servo, lin["theta0"], n, delay), servo.dt)
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    load: np.ndarray  # (X, n): a link-side load torque held over the period, per motor
+    link: np.ndarray  # indices of the link-side angles in X
+    jacobian: np.ndarray  # (2, n) m/rad: wafer position per motor angle at mid-stroke
+    dt: float
+
+    @property
+    def closed(self) -> np.ndarray:
+        """The closed-loop state matrix A + B C."""
+        return self.a + self.b @ self.c
 
 
-def compliance(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[str, np.ndarray]:
-    """Closed-loop compliance: a load torque on the link side (held over each servo period) to the
-    link-side angle, rad/(N m), ``link`` (F, n, n) [frequency, angle, load], and to the wafer
-    position, m/(N m), ``wafer`` (F, n) [frequency, load] (the wafer Jacobian at mid-stroke)."""
+def linear_system(scenario: dict[str, Any]) -> LinearLoop:
+    """The scenario's :class:`LinearLoop`."""
     lin = _linearized(scenario)
     n, servo, linear, y0 = lin["n"], lin["servo"], lin["linear"], lin["y0"]
     zero = np.zeros(n)
@@ -134,26 +138,46 @@ def compliance(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[str, np.n
     b_load = np.column_stack([(rhs_with_load(e) - rhs_with_load(-e)) / 2 for e in np.eye(n)])
     c = np.zeros((n, len(y0)))
     c[:, :n] = np.eye(n)
-    inputs = np.hstack([lin["b"], b_load])
-    phi, gamma, *_ = signal.cont2discrete((lin["a"], inputs, c, np.zeros((n, 2 * n))), servo.dt, method="zoh")
-    a, b, cmd = _loop(phi, gamma[:, :n], servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
-    closed = a + b @ cmd
-    load_in = np.zeros((len(closed), n))
-    load_in[: len(y0)] = gamma[:, n:]
-    link = linear.link_angle(np.arange(len(y0)))  # the state indices of the link-side angles
-    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * servo.dt)
+
+    def zoh(inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        phi, gamma, *_ = signal.cont2discrete((lin["a"], inputs, c, np.zeros((n, n))), servo.dt, method="zoh")
+        return phi, gamma
+
+    phi, gamma = zoh(lin["b"])
+    a, b, cmd = _loop(phi, gamma, servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
+    load = np.zeros((len(a), n))
+    load[: len(y0)] = zoh(b_load)[1]
+    link = np.asarray(linear.link_angle(np.arange(len(y0))))
+    return LinearLoop(a, b, cmd, load, link, lin["plant"].model.jacobian(lin["theta0"]), servo.dt)
+
+
+def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The scenario's loop linearized at rest at mid-stroke and cut at the torque commands.
+
+    Returns (A, B, C, dt): X⁺ = A X + B w, τ = C X, closed by w = τ (see :func:`_loop`).
+    """
+    loop = linear_system(scenario)
+    return loop.a, loop.b, loop.c, loop.dt
+
+
+def compliance(scenario: dict[str, Any] | LinearLoop, freqs_hz: np.ndarray) -> dict[str, np.ndarray]:
+    """Closed-loop compliance: a load torque on the link side (held over each servo period) to the
+    link-side angle, rad/(N m), ``link`` (F, n, n) [frequency, angle, load], and to the wafer
+    position, m/(N m), ``wafer`` (F, n) [frequency, load] (the wafer Jacobian at mid-stroke)."""
+    loop = scenario if isinstance(scenario, LinearLoop) else linear_system(scenario)
+    closed = loop.closed
+    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * loop.dt)
     eye = np.eye(len(closed))
-    h = np.linalg.solve(z[:, None, None] * eye - closed, np.broadcast_to(load_in, (len(z), *load_in.shape)))
-    link_response = h[:, link, :]
-    jac = lin["plant"].model.jacobian(lin["theta0"])  # m/rad, wafer (x, y) per motor angle
-    wafer = np.linalg.norm(np.einsum("wk,fkl->fwl", jac, link_response), axis=1)
+    loads = np.broadcast_to(loop.load, (len(z), *loop.load.shape))
+    h = np.linalg.solve(z[:, None, None] * eye - closed, loads)
+    link_response = h[:, loop.link, :]
+    wafer = np.linalg.norm(np.einsum("wk,fkl->fwl", loop.jacobian, link_response), axis=1)
     return {"link": link_response, "wafer": wafer}
 
 
 def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
     """Discrete closed-loop poles (z) of the scenario's loop linearized at rest at mid-stroke."""
-    a, b, c, _ = linear_loop(scenario)
-    return scipy.linalg.eigvals(a + b @ c)
+    return scipy.linalg.eigvals(linear_system(scenario).closed)
 
 
 def loop_response(
@@ -252,7 +276,9 @@ def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, f
     plt.close(fig)
 
 
-def load_step(scenario: dict[str, Any], motor: int = 0, duration_s: float = 0.5) -> dict[str, Any]:
+def load_step(
+    scenario: dict[str, Any] | LinearLoop, motor: int = 0, duration_s: float = 0.5
+) -> dict[str, Any]:
     """Response of the linearized closed loop to a 1 N m load-torque step on ``motor``'s link side
     at t = 0 (held from the first servo period on), at rest at mid-stroke.
 
@@ -261,36 +287,20 @@ def load_step(scenario: dict[str, Any], motor: int = 0, duration_s: float = 0.5)
     (after which the wafer deviation stays within 5 % of its peak around its final value); for a
     linearly unstable loop ``unstable`` is True and the figures are None.
     """
-    lin = _linearized(scenario)
-    n, servo, linear, y0 = lin["n"], lin["servo"], lin["linear"], lin["y0"]
-    zero = np.zeros(n)
-    unit = np.eye(n)[motor]
-    loaded = dataclasses.replace(
-        linear, params=dataclasses.replace(linear.params, load=LoadDisturbance(unit, 0.0, zero, 0.0))
-    )
-    b_load = (loaded.rhs(0.0, y0, zero) - linear.rhs(0.0, y0, zero))[:, None]
-    c = np.zeros((n, len(y0)))
-    c[:, :n] = np.eye(n)
-    inputs = np.hstack([lin["b"], b_load])
-    phi, gamma, *_ = signal.cont2discrete((lin["a"], inputs, c, np.zeros((n, n + 1))), servo.dt, method="zoh")
-    a, b, cmd = _loop(phi, gamma[:, :n], servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
-    closed = a + b @ cmd
-    load_in = np.zeros(len(closed))
-    load_in[: len(y0)] = gamma[:, n]
-    ticks = int(round(duration_s / servo.dt)) + 1
+    loop = scenario if isinstance(scenario, LinearLoop) else linear_system(scenario)
+    closed, load_in, n = loop.closed, loop.load[:, motor], loop.load.shape[1]
+    ticks = int(round(duration_s / loop.dt)) + 1
+    t = np.arange(ticks) * loop.dt
     if np.abs(scipy.linalg.eigvals(closed)).max() > 1.0:  # no steady response to speak of
         nothing = np.full((ticks, n), np.nan)
-        return {"t": np.arange(ticks) * servo.dt, "link": nothing, "wafer": nothing[:, 0], "unstable": True,
+        return {"t": t, "link": nothing, "wafer": nothing[:, 0], "unstable": True,
                 "peak_wafer_m_per_nm": None, "peak_time_ms": None, "settling_time_ms": None}  # fmt: skip
     x = np.zeros(len(closed))
-    link_idx = linear.link_angle(np.arange(len(y0)))
     link = np.empty((ticks, n))
     for k in range(ticks):
-        link[k] = x[link_idx]
+        link[k] = x[loop.link]
         x = closed @ x + load_in
-    jac = lin["plant"].model.jacobian(lin["theta0"])
-    wafer = np.linalg.norm(link @ jac.T, axis=1)
-    t = np.arange(ticks) * servo.dt
+    wafer = np.linalg.norm(link @ loop.jacobian.T, axis=1)
     peak = int(np.argmax(wafer))
     band = 0.05 * wafer[peak]
     outside = np.nonzero(np.abs(wafer - wafer[-1]) > band)[0]
@@ -395,14 +405,6 @@ def _loop(
     return big, b, l_tau
 
 
-def _close(
-    phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
-) -> np.ndarray:
-    """Poles of plant (Φ, Γ, rotor angles first) closed by the servo's linear discrete law."""
-    a, b, c = _loop(phi, gamma, servo, theta0, n, delay)
-    return scipy.linalg.eigvals(a + b @ c)
-
-
 def pole_summary(poles: np.ndarray, dt: float, worst: int = 3) -> dict[str, Any]:
     """Spectral radius, stability and the least-damped poles (Hz, damping ratio)."""
     s = np.log(poles.astype(complex)) / dt
@@ -493,8 +495,8 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
     loop_freqs = np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), 3000)
     stiffness, compliances, steps = {}, {}, {}
     for fb in FEEDBACK_VARIANTS:
-        variant = sc.resolve(scenario, {"controller.feedback": fb})
-        comp = compliance(variant, loop_freqs)
+        system = linear_system(sc.resolve(scenario, {"controller.feedback": fb}))
+        comp = compliance(system, loop_freqs)
         compliances[fb] = comp
         diag = np.abs(np.diagonal(comp["link"], axis1=1, axis2=2))  # (F, n): load i -> link angle i
         stiffness[fb] = {
@@ -504,12 +506,13 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
             "wafer_peak_m_per_nm": comp["wafer"].max(axis=0).tolist(),
             "wafer_peak_hz": loop_freqs[comp["wafer"].argmax(axis=0)].tolist(),
         }
-        step = load_step(variant)
+        step = load_step(system)
         keys = ("unstable", "peak_wafer_m_per_nm", "peak_time_ms", "settling_time_ms")
         steps[fb] = {k: step[k] for k in keys}
-        a, b, c, _ = linear_loop(variant)
-        poles[fb] = scipy.linalg.eigvals(a + b @ c)
-        responses[fb] = [loop_response(a, b, c, dt, m, loop_freqs) for m in range(b.shape[1])]
+        poles[fb] = scipy.linalg.eigvals(system.closed)
+        responses[fb] = [
+            loop_response(system.a, system.b, system.c, dt, m, loop_freqs) for m in range(system.b.shape[1])
+        ]
         per_motor = [loop_margins(h, loop_freqs, dt) for h in responses[fb]]
         loops[fb] = {key: [m[key] for m in per_motor] for key in per_motor[0]}
     servo = build_servo(scenario, build_robot(scenario, controller=True))

@@ -228,6 +228,17 @@ def loop_margins(response: np.ndarray, freqs_hz: np.ndarray, dt: float) -> dict[
     }
 
 
+def _save(fig: Any, path: Path) -> None:
+    """Grid every axis, lay out and write the figure atomically as PNG, then free it."""
+    import matplotlib.pyplot as plt
+
+    for ax in fig.axes:
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
+    plt.close(fig)
+
+
 def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, folder: Path) -> None:
     """loop.png (Bode of L at motor 1, gain crossovers marked) and sensitivity.png (|S|, |T|)."""
     import matplotlib
@@ -253,11 +264,7 @@ def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, f
     phase.set_xlabel("frequency [Hz]")
     mag.set_title("Loop transfer broken at motor 1's torque input (motor 2 closed); dots: gain crossover")
     mag.legend(fontsize=8)
-    for ax in (mag, phase):
-        ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    atomic_write(folder / "loop.png", lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    _save(fig, folder / "loop.png")
     fig, ax = plt.subplots(figsize=(8, 4))
     for name in ("model-correction", "conventional"):
         if name in responses:
@@ -269,11 +276,8 @@ def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, f
     ax.set_ylabel("[dB]")
     ax.set_xlabel("frequency [Hz]")
     ax.set_title("Sensitivity S and complementary sensitivity T, motor 1")
-    ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    atomic_write(folder / "sensitivity.png", lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    _save(fig, folder / "sensitivity.png")
 
 
 def load_step(
@@ -333,11 +337,7 @@ def compliance_figure(
     wafer.set_xlabel("frequency [Hz]")
     link.set_title("Compliance: load torque on motor 1's link side (closed loop, mid-stroke)")
     link.legend(fontsize=8)
-    for ax in (link, wafer):
-        ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    _save(fig, path)
 
 
 def _loop(

@@ -10,6 +10,7 @@ Each figure is ``{"value": …, "unit": …}``; ``--quick`` measures the cheap o
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -157,8 +158,7 @@ def _sweep_figures(workers: int) -> dict[str, Any]:
     out: dict[str, Any] = {"workers": workers, "repeats": SWEEP_REPEATS}
     experiments = sc.EXPERIMENTS
     for name, spec_file in (("same_arm", "observer_filter_sweep.toml"), ("payload", "payload_sweep.toml")):
-        spec = load_spec(experiments / spec_file)
-        spec = load_spec({**_spec_data(spec), "repeats": SWEEP_REPEATS})
+        spec = dataclasses.replace(load_spec(experiments / spec_file), repeats=SWEEP_REPEATS)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             run = execute(spec, tmp, workers=workers, progress=False)
@@ -172,12 +172,6 @@ def _sweep_figures(workers: int) -> dict[str, Any]:
             "steady_sim_seconds_per_wall_second": figure(sim / run.elapsed_s, "s/s"),
         }
     return out
-
-
-def _spec_data(spec: Any) -> dict[str, Any]:
-    import tomllib
-
-    return tomllib.loads(spec.to_toml())
 
 
 def _scaling(paper: dict[str, Any]) -> dict[str, Any]:

@@ -36,7 +36,6 @@ LOGGED = (
     "v", "d_hat", "tau", "tau_applied", "ddtheta_link",
 )  # fmt: skip
 """Per-motor signals the kernel logs each tick, in the order of its log array's first axis."""
-_SIGNAL = {name: i for i, name in enumerate(LOGGED)}
 CHUNK = 500  # ticks per kernel call: the progress bar moves between calls
 
 

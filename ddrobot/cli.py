@@ -12,6 +12,7 @@ import json
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
@@ -308,10 +309,19 @@ def _stop_pool_workers() -> None:
             proc.terminate()
 
 
+WATCHDOG_S = 30.0  # s: a signal ends the process after this long even if its exception was lost
+
+
 def _on_signal(signum: int, frame: object) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal: out at once
         signal.signal(sig, lambda s, f: os._exit(128 + s))
     _stop_pool_workers()
+    # An exception raised while the interpreter runs a finalizer (e.g. a Dask Future's __del__) is
+    # only printed, and the command would go on, waiting on workers the signal also stopped: the
+    # watchdog ends the process with the signal's exit code if the command has not by then.
+    watchdog = threading.Timer(WATCHDOG_S, os._exit, args=(128 + signum,))
+    watchdog.daemon = True
+    watchdog.start()
     raise Interrupted(signum)
 
 

@@ -89,6 +89,7 @@ FINISHED = ("ok", "diverged")  # statuses a rerun skips; "failed" cases are retr
 MODAL_METRICS = ("natural_frequencies_hz",)  # lists of modes, not of motors
 ROW_KEYS = ("case_id", "status", "message", "wall_time_s")
 SEED_KEY = "sensor.seed"
+CLOSE_TIMEOUT_S = 10  # s: how long shutting the embedded cluster down may take
 
 
 @dataclass(frozen=True)
@@ -425,12 +426,17 @@ def _client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
             yield client
         return
     n = workers or os.cpu_count() or 1
-    with (
-        LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
-        Client(cluster) as client,
-    ):
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    try:
         client.run(_warm_worker)  # imports and kernels loaded on every worker before the first case
         yield client
+    finally:  # bounded: after Ctrl-C the workers (same process group) may already be gone
+        for close in (client.close, cluster.close):
+            try:
+                close(timeout=CLOSE_TIMEOUT_S)
+            except (OSError, TimeoutError, RuntimeError):
+                pass  # the worker processes are daemons: they end with this process
 
 
 def _warm_worker() -> None:

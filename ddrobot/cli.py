@@ -226,10 +226,59 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every subcommand."""
-    from ddrobot import playback, replay, sweep
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from ddrobot.sweep import execute
 
+    run = execute(args.spec, args.out, workers=args.workers, scheduler=args.scheduler, force=args.force)
+    print(run.report())
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from ddrobot.replay import replay_to_folder
+
+    summary = replay_to_folder(
+        args.log, args.out, scenario_file=args.scenario, overrides=args.set or [], controller=args.controller
+    )
+    print(f"replayed {summary['samples']} samples at {summary['rate_hz']:.6g} Hz from {summary['source']}")
+    for name, diff in summary["max_difference_to_logged"].items():
+        print(f"  {name:<10} max |replayed - logged| {diff:.3g} rad/s")
+    print(f"replay   {args.out}/replay.parquet, replay.png, replay.json")
+    return 0
+
+
+def _cmd_play(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    from ddrobot.atomic import check_folder, writing
+    from ddrobot.playback import close_viewer, play, write_html
+
+    options = {"speed": args.speed, "fps": args.fps, "exaggerate": args.exaggerate, "zmq_url": args.zmq_url}
+    if args.html is not None:
+        html = Path(args.html)
+        if html.is_dir():
+            raise InputError(f"--html: {args.html!r} is not allowed; it is a folder, give a file name")
+        check_folder(html.parent, "--html")  # before the work, not after it
+        with writing(html.parent, "--html"):
+            print(f"playback  {write_html(args.results, html, **options)}")
+        return 0
+    viewer = play(args.results, **options)
+    print(f"meshcat   {viewer.url()}", flush=True)
+    if viewer.window.server_proc is None:
+        return 0  # the running server keeps the scene
+    print("serving; press Ctrl-C to stop", flush=True)
+    try:  # Ctrl-C or `kill` (SIGTERM, see _signals) ends the serving: the normal way out
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        close_viewer(viewer)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand (each handler imports its module when it runs)."""
     parser = _Parser(prog="ddrobot", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -282,11 +331,45 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--workers", type=int, default=2, metavar="N", help="sweep workers (default 2)")
     bench.set_defaults(func=_cmd_bench)
 
-    # Commands defined in their own modules: each module's add_cli(sub) adds its subparser.
-    # (play: ddrobot.playback; sweep: ddrobot.sweep; replay: ddrobot.replay)
-    playback.add_cli(sub)
-    sweep.add_cli(sub)
-    replay.add_cli(sub)
+    play = sub.add_parser(
+        "play",
+        help="play results in Meshcat (browser) or write an offline HTML file",
+        description="Play result folders as a Meshcat animation: the first result solid, the others "
+        "ghosted; the robot is shown on its link side, a skeleton follows the rotors.",
+    )
+    play.add_argument("results", nargs="+", metavar="RESULT_DIR", help="result folders of one robot")
+    play.add_argument("--html", metavar="FILE", help="write a self-contained HTML file instead of serving")
+    play.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second (default 1)")
+    play.add_argument("--fps", type=int, default=60, help="animation frames per second (default 60)")
+    play.add_argument(
+        "--exaggerate",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="magnify the flexible deflection (link side − rotor) K times (default 1: true)",
+    )
+    play.add_argument(
+        "--zmq-url",
+        metavar="URL",
+        help="use a running meshcat-server (e.g. tcp://127.0.0.1:6000) and return at once",
+    )
+    play.set_defaults(func=_cmd_play)
+
+    sweep = sub.add_parser("sweep", help="run a parameter sweep on Dask (resumable)")
+    sweep.add_argument("spec", help="sweep spec TOML (see experiments/*_sweep.toml)")
+    sweep.add_argument("--out", required=True, help="output folder: spec.toml, results/, summary.html")
+    sweep.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: cores)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, tcp://host:port")
+    sweep.add_argument("--force", action="store_true", help="rerun cases that already finished")
+    sweep.set_defaults(func=_cmd_sweep)
+
+    replay = sub.add_parser("replay", help="run the velocity estimators on a logged encoder signal")
+    replay.add_argument("log", help="CSV or Parquet: t (s), theta_encoder.m1, .m2 (rad); or a result folder")
+    replay.add_argument("--scenario", help="scenario TOML (default: the result folder's own, or the paper's)")
+    replay.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
+    replay.add_argument("--controller", action="store_true", help="also run the motion controller (τ, v, d̂)")
+    replay.add_argument("--out", required=True, help="output folder: replay.parquet, replay.png, replay.json")
+    replay.set_defaults(func=_cmd_replay)
     return parser
 
 

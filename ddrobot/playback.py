@@ -22,13 +22,10 @@ Meshcat and Pinocchio's visualizer are imported inside the functions, so importi
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import math
 import os
-import signal
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -461,62 +458,3 @@ def write_html(
     finally:
         close_viewer(viewer)
     return atomic_write_text(html, text)
-
-
-# --------------------------------------------------------------------------- command line
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def _cmd_play(args: argparse.Namespace) -> int:
-    from ddrobot.atomic import check_folder, writing
-
-    options = {"speed": args.speed, "fps": args.fps, "exaggerate": args.exaggerate, "zmq_url": args.zmq_url}
-    if args.html is not None:
-        html = Path(args.html)
-        if html.is_dir():
-            raise InputError(f"--html: {args.html!r} is not allowed; it is a folder, give a file name")
-        check_folder(html.parent, "--html")  # before the work, not after it
-        with writing(html.parent, "--html"):
-            print(f"playback  {write_html(args.results, html, **options)}")
-        return 0
-    viewer = play(args.results, **options)
-    print(f"meshcat   {viewer.url()}", flush=True)
-    if viewer.window.server_proc is None:
-        return 0  # the running server keeps the scene
-    print("serving; press Ctrl-C to stop", flush=True)
-    signal.signal(signal.SIGTERM, _interrupt)  # stop the server on `kill` too, not only on Ctrl-C
-    try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        close_viewer(viewer)
-
-
-def add_cli(sub: argparse._SubParsersAction) -> None:
-    """Add ``ddrobot play`` to the CLI's subparsers."""
-    p = sub.add_parser(
-        "play",
-        help="play results in Meshcat (browser) or write an offline HTML file",
-        description="Play result folders as a Meshcat animation: the first result solid, the others "
-        "ghosted; the robot is shown on its link side, a skeleton follows the rotors.",
-    )
-    p.add_argument("results", nargs="+", metavar="RESULT_DIR", help="result folders of one robot")
-    p.add_argument("--html", metavar="FILE", help="write a self-contained HTML file instead of serving")
-    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second (default 1)")
-    p.add_argument("--fps", type=int, default=60, help="animation frames per second (default 60)")
-    p.add_argument(
-        "--exaggerate",
-        type=float,
-        default=1.0,
-        metavar="K",
-        help="magnify the flexible deflection (link side − rotor) K times (default 1: true)",
-    )
-    p.add_argument(
-        "--zmq-url",
-        metavar="URL",
-        help="use a running meshcat-server (e.g. tcp://127.0.0.1:6000) and return at once",
-    )
-    p.set_defaults(func=_cmd_play)

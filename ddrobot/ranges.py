@@ -286,7 +286,7 @@ def _check_trajectory(s: dict[str, Any], reach: tuple[float, float]) -> Any:
 def _radii(move: Any) -> list[tuple[str, float]]:
     """(key, radius) of every pose the wafer's path passes through at the end of a step."""
     kind = move.kind
-    if kind == "radial":
+    if kind in ("radial", "step"):
         return [("trajectory.r_start", move.r_start), ("trajectory.r_end", move.r_end)]
     if kind == "rotational":
         return [("trajectory.radius", move.start.radius)]

@@ -18,7 +18,6 @@ Output: ``DIR/replay.parquet`` (t, θ, every estimate, with ``--controller`` τ,
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ import pandas as pd
 from ddrobot import scenario as sc
 from ddrobot.errors import InputError
 
-__all__ = ["PERIOD_TOLERANCE", "ReplayLog", "read_log", "replay"]
+__all__ = ["PERIOD_TOLERANCE", "ReplayLog", "read_log", "replay", "replay_to_folder"]
 
 PERIOD_TOLERANCE = 0.01  # a sample period may differ from the median by 1 %
 ANGLE_PREFIXES = ("theta_encoder", "theta")
@@ -205,32 +204,30 @@ def _plot(frame: pd.DataFrame, n: int, path: Path) -> None:
     plt.close(fig)
 
 
-def _cmd_replay(args: argparse.Namespace) -> int:
+def replay_to_folder(
+    log_path: str | Path,
+    out: str | Path,
+    *,
+    scenario_file: str | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    controller: bool = False,
+) -> dict[str, Any]:
+    """Replay a log (CSV, Parquet or result folder) into ``out``: replay.parquet, replay.png and
+    replay.json, each written atomically. The scenario is ``scenario_file`` (default: the result
+    folder's own, or the paper's) with ``overrides`` (``KEY=VALUE``); the log's rate wins.
+
+    Returns the summary written to replay.json.
+    """
     from ddrobot.atomic import atomic_write, atomic_write_text, check_folder, writing
 
-    log = read_log(args.log)
-    scenario = _scenario_for(Path(args.log), args.scenario, list(args.set or []), log.period)
-    check_folder(args.out)
-    frame, summary = replay(log, scenario, controller=args.controller)
-    out = Path(args.out)
-    with writing(out):
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write(out / "replay.parquet", lambda p: frame.to_parquet(p, index=False))
-        atomic_write(out / "replay.png", lambda p: _plot(frame, log.theta.shape[1], p))
-        atomic_write_text(out / "replay.json", json.dumps(summary, indent=2))
-    print(f"replayed {summary['samples']} samples at {summary['rate_hz']:.6g} Hz from {summary['source']}")
-    for name, diff in summary["max_difference_to_logged"].items():
-        print(f"  {name:<10} max |replayed - logged| {diff:.3g} rad/s")
-    print(f"replay   {out / 'replay.parquet'}, replay.png, replay.json")
-    return 0
-
-
-def add_cli(sub: argparse._SubParsersAction) -> None:
-    """Add ``ddrobot replay LOG [--scenario S] [--set K=V] [--controller] --out DIR``."""
-    p = sub.add_parser("replay", help="run the velocity estimators on a logged encoder signal")
-    p.add_argument("log", help="CSV or Parquet: t (s), theta_encoder.m1, .m2 (rad); or a result folder")
-    p.add_argument("--scenario", help="scenario TOML (default: the result folder's own, or the paper's)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
-    p.add_argument("--controller", action="store_true", help="also run the motion controller (τ, v, d̂)")
-    p.add_argument("--out", required=True, help="output folder: replay.parquet, replay.png, replay.json")
-    p.set_defaults(func=_cmd_replay)
+    log = read_log(log_path)
+    scenario = _scenario_for(Path(log_path), scenario_file, list(overrides), log.period)
+    check_folder(out)
+    frame, summary = replay(log, scenario, controller=controller)
+    folder = Path(out)
+    with writing(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write(folder / "replay.parquet", lambda p: frame.to_parquet(p, index=False))
+        atomic_write(folder / "replay.png", lambda p: _plot(frame, log.theta.shape[1], p))
+        atomic_write_text(folder / "replay.json", json.dumps(summary, indent=2))
+    return summary

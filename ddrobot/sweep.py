@@ -40,7 +40,6 @@ Workers receive plain data only: the resolved scenario and the URDF text, and re
 
 from __future__ import annotations
 
-import argparse
 import copy
 import itertools
 import json
@@ -581,20 +580,3 @@ def check_workers(workers: int | None) -> None:
     most = 4 * (os.cpu_count() or 1)
     if workers is not None and not 1 <= workers <= most:
         raise InputError(f"--workers: {workers} is not allowed; a whole number from 1 to {most} (4 × cores)")
-
-
-def _cmd_sweep(args: argparse.Namespace) -> int:
-    run = execute(args.spec, args.out, workers=args.workers, scheduler=args.scheduler, force=args.force)
-    print(run.report())
-    return 0
-
-
-def add_cli(sub: argparse._SubParsersAction) -> None:
-    """Add ``ddrobot sweep SPEC --out DIR [--workers N] [--scheduler ADDRESS] [--force]``."""
-    p = sub.add_parser("sweep", help="run a parameter sweep on Dask (resumable)")
-    p.add_argument("spec", help="sweep spec TOML (see experiments/*_sweep.toml)")
-    p.add_argument("--out", required=True, help="output folder: spec.toml, results/, summary.html")
-    p.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, tcp://host:port")
-    p.add_argument("--force", action="store_true", help="rerun cases that already finished")
-    p.set_defaults(func=_cmd_sweep)

@@ -44,11 +44,12 @@ __all__ = [
     "Reference",
     "RotationalMove",
     "SCurve",
-    "Sequence",
+    "StepMove",
+    "MoveSequence",
     "build_move",
 ]
 
-KINDS = ("radial", "rotational", "sequence")
+KINDS = ("radial", "rotational", "step", "sequence")
 PROFILES = ("minimum-jerk", "s-curve")
 STEP_KEYS = (
     "kind", "profile", "r_start", "r_end", "direction", "radius", "direction_start", "direction_end",
@@ -301,13 +302,13 @@ def _given(kind: str, name: str, value: float | None) -> float:
     """``value``, or an InputError if a coordinate left to the previous move was never filled in."""
     if value is None:
         raise InputError(
-            f"{kind} move: {name} is not set; give it, or put the move after another one in a Sequence"
+            f"{kind} move: {name} is not set; give it, or put the move after another one in a sequence"
         )
     return value
 
 
 def _optional(name: str, value: float | None, unit: str) -> float | None:
-    """``value`` checked as a finite number (unit ``unit``), or None where it is left to a Sequence."""
+    """``value`` checked as a finite number (unit ``unit``), or None where it is left to a sequence."""
     return None if value is None else _number(name, value, unit)
 
 
@@ -392,7 +393,7 @@ class Move(ABC):
 class RadialMove(Move):
     """Straight-line move of the wafer from ``r_start`` to ``r_end`` (m) at a fixed ``direction`` (rad).
 
-    ``direction=None`` takes the direction from the previous move in a :class:`Sequence`.
+    ``direction=None`` takes the direction from the previous move in a :class:`MoveSequence`.
     """
 
     r_start: float
@@ -431,7 +432,7 @@ class RadialMove(Move):
 class RotationalMove(Move):
     """Direction change from ``direction_start`` to ``direction_end`` (rad) at a fixed ``radius`` (m).
 
-    ``radius=None`` takes the radius from the previous move in a :class:`Sequence`.
+    ``radius=None`` takes the radius from the previous move in a :class:`MoveSequence`.
     """
 
     radius: float | None
@@ -472,7 +473,7 @@ class RotationalMove(Move):
 class Dwell(Move):
     """The wafer held still for ``duration`` (s) at ``radius`` (m), ``direction`` (rad).
 
-    Left as None, radius and direction are where the previous move in a :class:`Sequence` ended.
+    Left as None, radius and direction are where the previous move in a :class:`MoveSequence` ended.
     """
 
     duration: float
@@ -505,7 +506,40 @@ class Dwell(Move):
         return RadialPath(*_hold(pose.radius, t), *_hold(pose.direction, t))
 
 
-class Sequence(Move):
+@dataclass(frozen=True)
+class StepMove(Move):
+    """A reference step: the wafer's reference jumps from ``r_start`` to ``r_end`` (m) along
+    ``direction`` (rad) just after t = 0, with zero reference velocity and acceleration (no
+    feedforward). The step response of the loop, not a move a robot would be given; its duration is
+    0 s, so the run is the settling time and the metrics count from the step.
+    """
+
+    r_start: float
+    r_end: float
+    direction: float
+    kind = "step"
+    duration = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "r_start", _number("step r_start", self.r_start, "m"))
+        object.__setattr__(self, "r_end", _number("step r_end", self.r_end, "m"))
+        object.__setattr__(self, "direction", _number("step direction", self.direction, "rad"))
+
+    @property
+    def start(self) -> Pose:
+        return Pose(self.r_start, self.direction)
+
+    @property
+    def end(self) -> Pose:
+        return Pose(self.r_end, self.direction)
+
+    def path(self, t: np.ndarray) -> RadialPath:
+        radius = np.where(t > 0, self.r_end, self.r_start)
+        zero = np.zeros(t.shape)
+        return RadialPath(radius, zero, zero, *_hold(self.direction, t))
+
+
+class MoveSequence(Move):
     """Moves one after another; each starts where the previous one ended.
 
     Coordinates a move leaves as None (a radial move's direction, a rotational move's radius, a
@@ -634,10 +668,15 @@ def _rotational(table: _Table) -> RotationalMove:
     return RotationalMove(table.number("radius", "m"), d_start, d_end, profile)
 
 
-_BUILDERS = {"radial": _radial, "rotational": _rotational}
+def _step(table: _Table) -> StepMove:
+    radii = table.number("r_start", "m"), table.number("r_end", "m")
+    return StepMove(*radii, table.number("direction", "rad"))
 
 
-def _sequence(top: _Table) -> Sequence:
+_BUILDERS = {"radial": _radial, "rotational": _rotational}  # the kinds a sequence step may have
+
+
+def _sequence(top: _Table) -> MoveSequence:
     name, steps = top.lookup("sequence")
     if not isinstance(steps, list) or not steps:
         raise InputError(f"{name}: {steps!r} is not allowed; give a non-empty list of step tables")
@@ -660,18 +699,19 @@ def _sequence(top: _Table) -> Sequence:
             move = _BUILDERS[table.choice("kind", tuple(_BUILDERS))](table)
         moves.append(move)
         previous = move.end
-    return Sequence(moves)
+    return MoveSequence(moves)
 
 
 def build_move(settings: Mapping[str, Any]) -> Move:
     """The move a scenario's ``trajectory`` table describes (experiments/paper_radial_move.toml).
 
-    Keys: ``kind`` (radial, rotational, sequence; default radial), ``profile`` (minimum-jerk,
+    Keys: ``kind`` (radial, rotational, step, sequence; default radial), ``profile`` (minimum-jerk,
     s-curve; default minimum-jerk), ``duration_s`` (s, default 1.0; minimum-jerk), ``v_max``,
     ``a_max``, ``j_max`` (s-curve: m/s, m/s², m/s³ for radial moves, rad/s, rad/s², rad/s³ for
     rotational ones; the duration follows from them), ``r_start``, ``r_end``, ``direction``
     (radial: m, m, rad; default 0.2, 0.7, 0), ``radius``, ``direction_start``, ``direction_end``
-    (rotational: m, rad, rad; required), ``sequence`` (a list of step tables) and ``settle_s``
+    (rotational: m, rad, rad; required; a step: :class:`StepMove`, r_start, r_end, direction),
+    ``sequence`` (a list of step tables) and ``settle_s``
     (accepted and ignored: the simulation adds the settling time). Keys another kind does not use
     are ignored.
 
@@ -688,4 +728,6 @@ def build_move(settings: Mapping[str, Any]) -> Move:
     """
     top = _Table(_table(settings, "trajectory", TRAJECTORY_KEYS), "trajectory", DEFAULTS)
     kind = top.choice("kind", KINDS)
+    if kind == "step":
+        return _step(top)
     return _sequence(top) if kind == "sequence" else _BUILDERS[kind](top)

@@ -13,13 +13,13 @@ from ddrobot.trajectory import (
     Dwell,
     MinimumJerk,
     Move,
+    MoveSequence,
     Pose,
     Profile,
     RadialMove,
     RadialPath,
     RotationalMove,
     SCurve,
-    Sequence,
     build_move,
 )
 
@@ -47,9 +47,9 @@ def _paper_move() -> RadialMove:
     return RadialMove(0.2, 0.7, 0.0, MinimumJerk(1.0))
 
 
-def _round_trip() -> Sequence:
+def _round_trip() -> MoveSequence:
     """Radial out, dwell, rotate a quarter turn, radial back (directions/radius from the previous step)."""
-    return Sequence(
+    return MoveSequence(
         [
             RadialMove(0.2, 0.7, 0.0, MinimumJerk(1.0)),
             Dwell(0.3),
@@ -338,7 +338,7 @@ def test_unreachable_radius_is_refused(arm: RadialArm) -> None:
         move.sample(np.linspace(0.0, 1.0, 11), arm)
     with pytest.raises(InputError, match="outside the workspace"):  # even between the samples
         move.sample(np.array([0.0]), arm)
-    outward = Sequence(
+    outward = MoveSequence(
         [RadialMove(0.2, 0.9, 0.0, MinimumJerk(1.0)), RotationalMove(None, 0.0, 1.0, MinimumJerk(1.0))]
     )
     with pytest.raises(
@@ -392,16 +392,16 @@ def test_discontinuous_sequence_is_refused() -> None:
     with pytest.raises(
         InputError, match=r"sequence step 1 \(radial move\) starts at r = 0\.6 m.*step 0 ends at r = 0\.7"
     ):
-        Sequence([_paper_move(), RadialMove(0.6, 0.2, 0.0, MinimumJerk(1.0))])
+        MoveSequence([_paper_move(), RadialMove(0.6, 0.2, 0.0, MinimumJerk(1.0))])
     with pytest.raises(
         InputError, match=r"sequence step 1 \(rotational move\) starts at r = 0\.7 m, direction 1"
     ):
-        Sequence([_paper_move(), RotationalMove(0.7, 1.0, 2.0, MinimumJerk(1.0))])
+        MoveSequence([_paper_move(), RotationalMove(0.7, 1.0, 2.0, MinimumJerk(1.0))])
     steps = [{"kind": "radial", "r_end": 0.7}, {"kind": "radial", "r_start": 0.6, "r_end": 0.2}]
     with pytest.raises(InputError, match="sequence step 1 .* the path would jump"):
         build_move({"kind": "sequence", "sequence": steps})
     with pytest.raises(InputError, match="no moves"):
-        Sequence([])
+        MoveSequence([])
 
 
 def test_bad_moves_are_refused(arm: RadialArm) -> None:
@@ -423,7 +423,7 @@ def test_bad_moves_are_refused(arm: RadialArm) -> None:
     with pytest.raises(InputError, match="dwell move: radius is not set"):
         Dwell(1.0).sample(np.zeros(1), arm)
     with pytest.raises(InputError, match="radial move: direction is not set"):
-        Sequence([RadialMove(0.2, 0.5, None, MinimumJerk(1.0))])
+        MoveSequence([RadialMove(0.2, 0.5, None, MinimumJerk(1.0))])
     with pytest.raises(InputError, match="1-D array of finite times"):
         _paper_move().sample(np.zeros((3, 2)), arm)
     with pytest.raises(InputError, match="1-D array of finite times"):

@@ -134,7 +134,9 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
     "settle-list": (_sim("trajectory.settle_s=[]"), ("trajectory.settle_s", "[]")),
     "r-end-outside-workspace": (_sim("trajectory.r_end=0.9"), ("trajectory.r_end", "r = 0.9 m", "workspace")),
     "r-start-outside-workspace": (_sim("trajectory.r_start=-1"), ("trajectory.r_start", "workspace")),
-    "kind-unknown": (_sim('trajectory.kind="spiral"'), ("trajectory.kind", "radial, rotational, step, sequence")),
+    "kind-unknown": (
+        _sim('trajectory.kind="spiral"'), ("trajectory.kind", "radial, rotational, step, sequence")
+    ),
     "s-curve-without-limits": (_sim('trajectory.profile="s-curve"'), ("trajectory.v_max", "missing")),
     "trajectory-unknown-key": (_sim("trajectory.speed=1"), ("trajectory.speed", "unknown key")),
     "delay-too-long": (_sim("controller.delay_samples=101"), ("controller.delay_samples", "≤ 100")),

@@ -18,6 +18,7 @@ The discrete coefficients of every block are exported for drive firmware.
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -43,12 +44,19 @@ __all__ = [
     "estimator_error_summary",
     "estimator_response",
     "LinearLoop",
+    "TUNING_KEYS",
     "linear_loop",
+    "loop_analysis",
     "linear_system",
     "loop_figures",
     "loop_margins",
     "loop_response",
     "pole_summary",
+    "radial_step",
+    "reference_step",
+    "step_figure",
+    "step_figures",
+    "tuning_guidance",
     "write_estimator_figure",
 ]
 
@@ -60,15 +68,22 @@ def _channel(system: DiscreteSystem, motor: int) -> tuple[np.ndarray, ...]:
     return system.Ad[i], system.Bd[i], system.Cd[i], system.Dd[i]
 
 
-def estimator_response(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[str, Any]:
+def estimator_response(
+    scenario: dict[str, Any],
+    freqs_hz: np.ndarray,
+    *,
+    radius: float = MID_STROKE_RADIUS,
+    direction: float = 0.0,
+) -> dict[str, Any]:
     """Each estimate / true velocity (complex, per motor) on a rigid axis, exact model and model error.
 
     The encoder reads θ = V/(jω); the observer and disturbance observer get the previous tick's
-    v = ρ·jωV (ρ = 1 exact; with model error ρ = (M̂⁻¹M)_ii, the controller's model against the truth).
+    v = ρ·jωV (ρ = 1 exact; with model error ρ = (M̂⁻¹M)_ii, the controller's model against the truth,
+    at the wafer's ``radius`` (m) along ``direction`` (rad)).
     """
     true_model = build_robot(scenario, controller=False)
     ctrl_model = build_robot(scenario, controller=True)
-    theta0 = true_model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    theta0 = true_model.inverse_kinematics(radius, direction)
     rho = np.diag(np.linalg.solve(ctrl_model.mass_matrix(theta0), true_model.mass_matrix(theta0)))
     estimator = build_servo(scenario, ctrl_model).estimator
     omega = 2 * np.pi * np.asarray(freqs_hz)
@@ -85,8 +100,9 @@ def estimator_response(scenario: dict[str, Any], freqs_hz: np.ndarray) -> dict[s
     return out
 
 
-def _linearized(scenario: dict[str, Any]) -> dict[str, Any]:
-    """The plant linearized at rest at mid-stroke (viscous friction only) and the servo."""
+def _linearized(scenario: dict[str, Any], radius: float, direction: float) -> dict[str, Any]:
+    """The plant linearized at rest at (``radius`` m, ``direction`` rad; viscous friction only) and the
+    servo."""
     plant = build_plant(scenario)
     viscous = plant.params.friction.viscous if plant.params.friction is not None else np.zeros(plant.n)
     linear = dataclasses.replace(
@@ -94,7 +110,7 @@ def _linearized(scenario: dict[str, Any]) -> dict[str, Any]:
                                           ripple=None, load=None, torque_limit=None),
     )  # fmt: skip
     n = plant.n
-    theta0 = plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    theta0 = plant.model.inverse_kinematics(radius, direction)
     y0 = linear.initial_state(theta0)
     # ∂rhs/∂τ; with a current-loop lag the command enters through the lag state, as the rhs has it
     b = np.column_stack([(linear.rhs(0.0, y0, e) - linear.rhs(0.0, y0, -e)) / 2 for e in np.eye(n)])
@@ -106,15 +122,16 @@ def _linearized(scenario: dict[str, Any]) -> dict[str, Any]:
 
 
 class LinearLoop(NamedTuple):
-    """The loop linearized at rest at mid-stroke, cut at the torque commands (see :func:`_loop`):
-    X⁺ = A X + B w + L τ_load, commands τ = C X, closed by w = τ."""
+    """The loop linearized at rest, cut at the torque commands (see :func:`_loop`):
+    X⁺ = A X + B w + L τ_load + R θr, commands τ = C X, closed by w = τ."""
 
     a: np.ndarray
     b: np.ndarray
     c: np.ndarray
     load: np.ndarray  # (X, n): a link-side load torque held over the period, per motor
+    reference: np.ndarray  # (X, n): a motor-angle reference (rad) held over the period, no feedforward
     link: np.ndarray  # indices of the link-side angles in X
-    jacobian: np.ndarray  # (2, n) m/rad: wafer position per motor angle at mid-stroke
+    jacobian: np.ndarray  # (2, n) m/rad: wafer position per motor angle at the configuration
     dt: float
 
     @property
@@ -123,9 +140,12 @@ class LinearLoop(NamedTuple):
         return self.a + self.b @ self.c
 
 
-def linear_system(scenario: dict[str, Any]) -> LinearLoop:
-    """The scenario's :class:`LinearLoop`."""
-    lin = _linearized(scenario)
+def linear_system(
+    scenario: dict[str, Any], *, radius: float = MID_STROKE_RADIUS, direction: float = 0.0
+) -> LinearLoop:
+    """The scenario's :class:`LinearLoop` at rest with the wafer at ``radius`` (m) along ``direction``
+    (rad); by default at mid-stroke."""
+    lin = _linearized(scenario, radius, direction)
     n, servo, linear, y0 = lin["n"], lin["servo"], lin["linear"], lin["y0"]
     zero = np.zeros(n)
 
@@ -144,11 +164,11 @@ def linear_system(scenario: dict[str, Any]) -> LinearLoop:
         return phi, gamma
 
     phi, gamma = zoh(lin["b"])
-    a, b, cmd = _loop(phi, gamma, servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
+    a, b, cmd, reference = _loop(phi, gamma, servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
     load = np.zeros((len(a), n))
     load[: len(y0)] = zoh(b_load)[1]
     link = np.asarray(linear.link_angle(np.arange(len(y0))))
-    return LinearLoop(a, b, cmd, load, link, lin["plant"].model.jacobian(lin["theta0"]), servo.dt)
+    return LinearLoop(a, b, cmd, load, reference, link, lin["plant"].model.jacobian(lin["theta0"]), servo.dt)
 
 
 def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -280,11 +300,35 @@ def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, f
     _save(fig, folder / "sensitivity.png")
 
 
+def _unstable(loop: LinearLoop) -> bool:
+    return bool(np.abs(scipy.linalg.eigvals(loop.closed)).max() > 1.0)
+
+
+def _response(loop: LinearLoop, inputs: np.ndarray, ticks: int, first: int) -> np.ndarray:
+    """Link-side angles (ticks, n) of the closed loop from rest, an input held from tick ``first``
+    on (X⁺ = (A + B C) X + ``inputs``)."""
+    closed = loop.closed
+    x = np.zeros(len(closed))
+    link = np.empty((ticks, len(loop.link)))
+    for k in range(ticks):
+        link[k] = x[loop.link]
+        x = closed @ x + (inputs if k >= first else 0.0)
+    return link
+
+
+def _settling(t: np.ndarray, signal_: np.ndarray, final: float, band: float) -> float | None:
+    """s: the time after which ``signal_`` stays within ``band`` of ``final``; None if it never does."""
+    outside = np.nonzero(np.abs(signal_ - final) > band)[0]
+    if not len(outside):
+        return float(t[0])
+    return float(t[outside[-1] + 1]) if outside[-1] + 1 < len(t) else None
+
+
 def load_step(
     scenario: dict[str, Any] | LinearLoop, motor: int = 0, duration_s: float = 0.5
 ) -> dict[str, Any]:
     """Response of the linearized closed loop to a 1 N m load-torque step on ``motor``'s link side
-    at t = 0 (held from the first servo period on), at rest at mid-stroke.
+    at t = 0 (held from the first servo period on), at rest.
 
     Returns ``t`` (s), the link-angle deviation ``link`` (N, n) rad/(N m), the wafer deviation
     ``wafer`` (N,) m/(N m), and ``peak_wafer_m_per_nm``, ``peak_time_ms``, ``settling_time_ms``
@@ -292,31 +336,68 @@ def load_step(
     linearly unstable loop ``unstable`` is True and the figures are None.
     """
     loop = scenario if isinstance(scenario, LinearLoop) else linear_system(scenario)
-    closed, load_in, n = loop.closed, loop.load[:, motor], loop.load.shape[1]
+    n = loop.load.shape[1]
     ticks = int(round(duration_s / loop.dt)) + 1
     t = np.arange(ticks) * loop.dt
-    if np.abs(scipy.linalg.eigvals(closed)).max() > 1.0:  # no steady response to speak of
+    if _unstable(loop):  # no steady response to speak of
         nothing = np.full((ticks, n), np.nan)
         return {"t": t, "link": nothing, "wafer": nothing[:, 0], "unstable": True,
                 "peak_wafer_m_per_nm": None, "peak_time_ms": None, "settling_time_ms": None}  # fmt: skip
-    x = np.zeros(len(closed))
-    link = np.empty((ticks, n))
-    for k in range(ticks):
-        link[k] = x[loop.link]
-        x = closed @ x + load_in
+    link = _response(loop, loop.load[:, motor], ticks, first=0)
     wafer = np.linalg.norm(link @ loop.jacobian.T, axis=1)
     peak = int(np.argmax(wafer))
-    band = 0.05 * wafer[peak]
-    outside = np.nonzero(np.abs(wafer - wafer[-1]) > band)[0]
-    if not len(outside):
-        settle: float | None = float(t[0])
-    else:
-        settle = float(t[outside[-1] + 1]) if outside[-1] + 1 < ticks else None
+    settle = _settling(t, wafer, wafer[-1], 0.05 * wafer[peak])
     return {
         "t": t, "link": link, "wafer": wafer, "unstable": False,
         "peak_wafer_m_per_nm": float(wafer[peak]), "peak_time_ms": 1e3 * float(t[peak]),
         "settling_time_ms": None if settle is None else 1e3 * float(settle),
     }  # fmt: skip
+
+
+def step_figures(response: np.ndarray, t: np.ndarray) -> dict[str, float | None]:
+    """Overshoot (% of the final value), 10–90 % rise time and 2 % settling time (ms) of a step
+    response ``response`` (N,) at times ``t`` (s) that starts at 0 and ends near its final value."""
+    final = float(response[-1])
+    if not np.isfinite(final) or abs(final) < 1e-300:
+        return {"final": None, "overshoot_pct": None, "rise_time_ms": None, "settling_time_ms": None}
+    unit = response / final
+    above10, above90 = np.nonzero(unit >= 0.1)[0], np.nonzero(unit >= 0.9)[0]
+    rise = 1e3 * float(t[above90[0]] - t[above10[0]]) if len(above90) and len(above10) else None
+    settle = _settling(t, unit, 1.0, 0.02)
+    return {
+        "final": final,
+        "overshoot_pct": max(0.0, 100.0 * float(unit.max() - 1.0)),
+        "rise_time_ms": rise,
+        "settling_time_ms": None if settle is None else 1e3 * settle,
+    }
+
+
+def reference_step(
+    scenario: dict[str, Any] | LinearLoop, delta_theta: np.ndarray, duration_s: float = 0.5
+) -> dict[str, Any]:
+    """Response of the linearized closed loop to a step ``delta_theta`` (n,) rad of the motor-angle
+    reference at rest, without feedforward (the reference changes just after t = 0: the servo sees
+    it from the second period on, as the simulation of a ``trajectory.kind = "step"`` does).
+
+    Returns ``t`` (s), the link-side angles ``link`` (N, n) rad and the wafer displacement ``wafer``
+    (N, 2) m (the Jacobian at the configuration); ``unstable`` is True (and the responses NaN) for a
+    linearly unstable loop.
+    """
+    loop = scenario if isinstance(scenario, LinearLoop) else linear_system(scenario)
+    ticks = int(round(duration_s / loop.dt)) + 1
+    t = np.arange(ticks) * loop.dt
+    if _unstable(loop):
+        nothing = np.full((ticks, len(loop.link)), np.nan)
+        return {"t": t, "link": nothing, "wafer": np.full((ticks, 2), np.nan), "unstable": True}
+    link = _response(loop, loop.reference @ np.asarray(delta_theta, dtype=float), ticks, first=1)
+    return {"t": t, "link": link, "wafer": link @ loop.jacobian.T, "unstable": False}
+
+
+def radial_step(loop: LinearLoop, radial_unit: np.ndarray, duration_s: float = 0.5) -> dict[str, Any]:
+    """A 1 m step of the wafer's radial reference along ``radial_unit`` (2,), linearized: the motor
+    reference step J⁻¹·radial_unit, and the wafer's radial displacement per metre ``radial`` (N,)."""
+    step = reference_step(loop, np.linalg.solve(loop.jacobian, radial_unit), duration_s)
+    return {**step, "radial": step["wafer"] @ radial_unit}
 
 
 def compliance_figure(
@@ -342,10 +423,12 @@ def compliance_figure(
 
 def _loop(
     phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The servo's linear discrete law around the plant (Φ, Γ, rotor angles first), cut at the
     torque commands: X⁺ = A X + B w with w the torque entering the delay line (the plant without
-    delay), and the controller's commands τ = C X. The closed loop is A + B C."""
+    delay), and the controller's commands τ = C X. The closed loop is A + B C. A motor-angle
+    reference θr (no feedforward) adds Kp θr to v, hence R θr = (B M̂ Kp + E_v Kp) θr to X⁺, with
+    E_v the rows of v_prev: returned as the fourth matrix R."""
     est, motion = servo.estimator, servo.motion
     select = FEEDBACK_VARIANTS.index(est.feedback)
     blocks = [_channel(est.discrete, i) for i in range(n)]
@@ -402,7 +485,9 @@ def _loop(
         b[sl[0]] = gamma
     big[sl[0], sl[0]] += phi
     big[sl[3]] += l_v
-    return big, b, l_tau
+    reference = b @ motion.dynamics.mass_matrix(theta0) @ np.diag(kp)
+    reference[sl[3]] += np.diag(kp)
+    return big, b, l_tau, reference
 
 
 def pole_summary(poles: np.ndarray, dt: float, worst: int = 3) -> dict[str, Any]:
@@ -485,36 +570,291 @@ def _pole_figure(poles: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
-def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
-    """Write analysis.json, estimators.png and poles.png for a resolved scenario; returns the summary."""
-    folder = Path(out)
-    freqs = np.logspace(-0.5, np.log10(0.45 * scenario["controller"]["rate_hz"]), 300)
-    resp = estimator_response(scenario, freqs)
+def _loop_frequencies(scenario: dict[str, Any], points: int = 3000) -> np.ndarray:
+    """Hz: log-spaced from 0.1 Hz to just below the Nyquist frequency of the servo."""
+    return np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), points)
+
+
+def _margins(loop: LinearLoop, freqs_hz: np.ndarray) -> tuple[list[np.ndarray], dict[str, list[Any]]]:
+    """L per motor and its margins and S/T peaks, each a list [motor 1, motor 2]."""
+    responses = [loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs_hz) for m in range(loop.b.shape[1])]
+    per_motor = [loop_margins(h, freqs_hz, loop.dt) for h in responses]
+    return responses, {key: [m[key] for m in per_motor] for key in per_motor[0]}
+
+
+def _radial_unit(direction: float) -> np.ndarray:
+    return np.array([np.cos(direction), np.sin(direction)])
+
+
+def loop_analysis(
+    scenario: dict[str, Any], folder: Path, *, radius: float = MID_STROKE_RADIUS, direction: float = 0.0
+) -> dict[str, Any]:
+    """The servo engineer's view of every feedback variant at rest at (``radius`` m, ``direction``
+    rad): poles, margins (loop broken at each motor's torque, the other closed), S and T peaks,
+    compliance, and the load-step and reference-step responses of the linearized loop.
+
+    Writes poles.png, loop.png, sensitivity.png, compliance.png and steps.png into ``folder`` and
+    returns the parts of analysis.json: ``loop``, ``margins``, ``sensitivity``, ``compliance``,
+    ``load_step`` and ``reference_step`` (units in the keys; per variant, lists per motor).
+    """
     dt = 1.0 / scenario["controller"]["rate_hz"]
-    poles, loops, responses = {}, {}, {}
-    loop_freqs = np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), 3000)
-    stiffness, compliances, steps = {}, {}, {}
+    freqs = _loop_frequencies(scenario)
+    poles, loops, responses, stiffness, compliances, loads, references = {}, {}, {}, {}, {}, {}, {}
+    radial_steps, load_curves = {}, {}
     for fb in FEEDBACK_VARIANTS:
-        system = linear_system(sc.resolve(scenario, {"controller.feedback": fb}))
-        comp = compliance(system, loop_freqs)
+        system = linear_system(sc.resolve(scenario, {"controller.feedback": fb}), radius=radius,
+                               direction=direction)  # fmt: skip
+        comp = compliance(system, freqs)
         compliances[fb] = comp
         diag = np.abs(np.diagonal(comp["link"], axis1=1, axis2=2))  # (F, n): load i -> link angle i
         stiffness[fb] = {
             "low_frequency_rad_per_nm": diag[0].tolist(),  # at the lowest frequency analysed
             "peak_rad_per_nm": diag.max(axis=0).tolist(),
-            "peak_hz": loop_freqs[diag.argmax(axis=0)].tolist(),
+            "peak_hz": freqs[diag.argmax(axis=0)].tolist(),
             "wafer_peak_m_per_nm": comp["wafer"].max(axis=0).tolist(),
-            "wafer_peak_hz": loop_freqs[comp["wafer"].argmax(axis=0)].tolist(),
+            "wafer_peak_hz": freqs[comp["wafer"].argmax(axis=0)].tolist(),
         }
         step = load_step(system)
-        keys = ("unstable", "peak_wafer_m_per_nm", "peak_time_ms", "settling_time_ms")
-        steps[fb] = {k: step[k] for k in keys}
+        load_curves[fb] = step
+        loads[fb] = {
+            k: step[k] for k in ("unstable", "peak_wafer_m_per_nm", "peak_time_ms", "settling_time_ms")
+        }
+        radial = radial_step(system, _radial_unit(direction))
+        radial_steps[fb] = radial
+        per_motor = [reference_step(system, np.eye(len(system.link))[m]) for m in range(len(system.link))]
+        references[fb] = {
+            "unstable": radial["unstable"],
+            "radial": step_figures(radial["radial"], radial["t"]),  # the wafer along the radius, per metre
+            "motor": [step_figures(r["link"][:, m], r["t"]) for m, r in enumerate(per_motor)],  # link angle m
+        }
         poles[fb] = scipy.linalg.eigvals(system.closed)
-        responses[fb] = [
-            loop_response(system.a, system.b, system.c, dt, m, loop_freqs) for m in range(system.b.shape[1])
-        ]
-        per_motor = [loop_margins(h, loop_freqs, dt) for h in responses[fb]]
-        loops[fb] = {key: [m[key] for m in per_motor] for key in per_motor[0]}
+        responses[fb], loops[fb] = _margins(system, freqs)
+    _pole_figure(poles, folder / "poles.png")
+    loop_figures(responses, freqs, folder)
+    compliance_figure(compliances, freqs, folder / "compliance.png")
+    step_figure(radial_steps, load_curves, folder / "steps.png")
+    return {
+        "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
+        "margins": {
+            fb: {k: m[k] for k in ("gain_db", "phase_deg", "delay_ms", "gain_crossover_hz",
+                                   "phase_crossover_hz", "stability_margin")}
+            for fb, m in loops.items()
+        },  # per variant, [motor 1, motor 2]: dB, deg, ms, Hz, Hz, min |1 + L|; loop broken at the torque
+        "sensitivity": {
+            fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
+                 "complementary_peak_db": m["complementary_peak_db"]}
+            for fb, m in loops.items()
+        },
+        "compliance": stiffness,  # load torque on the link side of motor i -> its link angle / the wafer
+        "load_step": loads,  # 1 N m on motor 1's link side: wafer deviation (m/(N m)), times (ms)
+        "reference_step": references,  # overshoot (%), 10-90 % rise and 2 % settling times (ms)
+    }  # fmt: skip
+
+
+def step_figure(radial: dict[str, dict[str, Any]], load: dict[str, dict[str, Any]], path: Path) -> None:
+    """steps.png: the wafer's answer to a radial reference step and to a load step, every stable variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ref, dist) = plt.subplots(2, 1, figsize=(8, 6.5))
+    for name in radial:
+        if radial[name]["unstable"]:
+            ref.plot([], [], label=f"{name} (linearly unstable)")
+            dist.plot([], [])
+            continue
+        line = ref.plot(1e3 * radial[name]["t"], radial[name]["radial"], label=name)[0]
+        dist.plot(1e3 * load[name]["t"], 1e6 * load[name]["wafer"], color=line.get_color())
+    ref.axhspan(0.98, 1.02, color="0.85", zorder=0)
+    ref.set_ylabel("wafer radius / step")
+    ref.set_title("Radial reference step, no feedforward (linearized; grey: ±2 %)")
+    ref.legend(fontsize=8)
+    dist.set_ylabel("wafer deviation [µm/(N m)]")
+    dist.set_title("1 N m load-torque step on motor 1's link side")
+    for ax in (ref, dist):
+        ax.set_xlabel("time [ms]")
+    _save(fig, path)
+
+
+def _feasible(
+    scenario: dict[str, Any],
+    radius: float,
+    direction: float,
+    freqs_hz: np.ndarray,
+    criteria: dict[str, float],
+) -> dict[str, Any]:
+    """Stability, the smallest phase margin and the largest Ms over the motors, and which criterion
+    fails first (``failed``: None, "unstable", "phase margin", "Ms")."""
+    loop = linear_system(scenario, radius=radius, direction=direction)
+    if _unstable(loop):
+        return {"phase_deg": None, "ms_db": None, "failed": "unstable"}
+    _, m = _margins(loop, freqs_hz)
+    phase = min((p for p in m["phase_deg"] if p is not None), default=None)
+    ms = max(m["sensitivity_peak_db"])
+    failed = None
+    if phase is None or phase < criteria["phase_margin_deg"]:
+        failed = "phase margin"
+    elif ms > criteria["sensitivity_peak_db"]:
+        failed = "Ms"
+    return {"phase_deg": phase, "ms_db": ms, "failed": failed}
+
+
+TUNING_KEYS = (
+    "controller.pd.bandwidth_hz",
+    "controller.dob.bandwidth_hz",
+    "controller.observer.bandwidth_hz",
+    "controller.filter.cutoff_hz",
+    "controller.notch.center_hz",
+    "plant.flex.frequency_hz",
+)  # the bandwidths an engineer tunes, and the plant's mode (how far it may move)
+_BANDWIDTHS = {
+    "controller.pd.bandwidth_hz": "PD bandwidth",
+    "controller.dob.bandwidth_hz": "disturbance-observer bandwidth",
+    "controller.observer.bandwidth_hz": "observer bandwidth",
+    "controller.filter.cutoff_hz": "corrector filter cutoff",
+    "controller.notch.center_hz": "notch centre",
+    "plant.flex.frequency_hz": "structural mode",
+}
+SCAN_SPAN = 8.0  # each parameter is scanned from its value / 8 to its value × 8
+
+
+def _edge(check: Any, inside: float, outside: float, steps: int = 5) -> float:
+    """Bisect (in log) between a feasible and an infeasible value; returns the last feasible one."""
+    for _ in range(steps):
+        middle = float(np.sqrt(inside * outside))
+        if check(middle)["failed"] is None:
+            inside = middle
+        else:
+            outside = middle
+    return inside
+
+
+def tuning_guidance(
+    scenario: dict[str, Any],
+    *,
+    radius: float = MID_STROKE_RADIUS,
+    direction: float = 0.0,
+    phase_margin_deg: float = 30.0,
+    sensitivity_peak_db: float = 6.0,
+    points: int = 17,
+) -> dict[str, Any]:
+    """Which values of each bandwidth keep the scenario's loop stable with margin, the others fixed.
+
+    Each of :data:`TUNING_KEYS` that acts on the scenario's feedback variant (changing it changes the
+    loop transfer at the torque input) is scanned over ``points`` log-spaced values from its value / 8
+    to × 8; the feasible interval around the current value (stable, phase margin ≥
+    ``phase_margin_deg`` degrees and Ms ≤ ``sensitivity_peak_db`` dB at both motors) is refined by
+    bisection to under 1 %. Each bound
+    is also given as a ratio to the other bandwidths in play, with the criterion that fails beyond it.
+
+    Returns plain data: ``criteria``, ``current`` (phase margin, Ms, failed), ``parameters`` (per
+    key: value, low, high, limits, ratios; None: beyond the scan) and ``statements`` (a sentence each).
+    """
+    criteria = {"phase_margin_deg": phase_margin_deg, "sensitivity_peak_db": sensitivity_peak_db}
+    freqs = _loop_frequencies(scenario, points=600)
+
+    def check(key: str, value: float) -> dict[str, Any]:
+        return _feasible(sc.resolve(scenario, {key: value}), radius, direction, freqs, criteria)
+
+    probes = np.logspace(0, np.log10(0.45 * scenario["controller"]["rate_hz"]), 12)
+
+    def loop_at(changed: dict[str, Any]) -> np.ndarray:
+        loop = linear_system(changed, radius=radius, direction=direction)
+        motors = range(loop.b.shape[1])
+        return np.stack([loop_response(loop.a, loop.b, loop.c, loop.dt, m, probes) for m in motors])
+
+    base = loop_at(scenario)
+
+    def acts(key: str, value: float) -> bool:  # it changes the loop seen at the torque input
+        return not np.allclose(loop_at(sc.resolve(scenario, {key: value * 1.5})), base, rtol=1e-9, atol=0)
+
+    values = {key: float(sc.get(scenario, key)) for key in TUNING_KEYS}
+    values = {k: v for k, v in values.items() if v > 0 and acts(k, v)}  # set, and used by the variant
+    current = _feasible(scenario, radius, direction, freqs, criteria)
+    parameters: dict[str, Any] = {}
+    for key, value in values.items():
+        grid = value * np.logspace(-np.log10(SCAN_SPAN), np.log10(SCAN_SPAN), points)
+        grid[points // 2] = value
+        ok = [check(key, float(v))["failed"] for v in grid]
+        centre = points // 2
+        entry: dict[str, Any] = {"value": value, "scanned": [float(grid[0]), float(grid[-1])]}
+        if ok[centre] is not None:
+            entry["feasible_values"] = [float(v) for v, f in zip(grid, ok, strict=True) if f is None]
+            parameters[key] = entry
+            continue
+        lo, hi = centre, centre
+        while lo > 0 and ok[lo - 1] is None:
+            lo -= 1
+        while hi < points - 1 and ok[hi + 1] is None:
+            hi += 1
+        probe = partial(check, key)
+        for side, k, step in (("low", lo, -1), ("high", hi, 1)):
+            at_end = k + step < 0 or k + step >= points
+            edge = None if at_end else _edge(probe, float(grid[k]), float(grid[k + step]))
+            entry[side] = edge
+            entry[f"{side}_limited_by"] = None if at_end else ok[k + step]
+            others = {o: v for o, v in values.items() if o != key}
+            entry[f"{side}_ratios"] = {o: None if edge is None else edge / v for o, v in others.items()}
+        parameters[key] = entry
+    statements = [_statement(key, entry, current, criteria) for key, entry in parameters.items()]
+    return {"criteria": criteria, "variant": scenario["controller"]["feedback"], "current": current,
+            "parameters": parameters, "statements": statements}  # fmt: skip
+
+
+def _statement(key: str, entry: dict[str, Any], current: dict[str, Any], criteria: dict[str, float]) -> str:
+    """One sentence: the feasible range of ``key`` and its bounds relative to the other bandwidths."""
+    fails = {
+        "Ms": f"Ms exceeds {criteria['sensitivity_peak_db']:g} dB",
+        "phase margin": f"the phase margin falls below {criteria['phase_margin_deg']:g}°",
+        "unstable": "the loop is unstable",
+    }
+    value, name = entry["value"], _BANDWIDTHS[key]
+    if "feasible_values" in entry:
+        seen = entry["feasible_values"]
+        where = f"; in the scan it holds from {min(seen):.3g} to {max(seen):.3g} Hz" if seen else ""
+        return f"{key} = {value:g} Hz ({name}): {fails[current['failed']]} already{where}."
+
+    def span(side: str) -> str:
+        if entry[side] is not None:
+            return f"{entry[side]:.3g} Hz"
+        end = entry["scanned"][side == "high"]
+        return f"{'below' if side == 'low' else 'above'} {end:.3g} Hz (the scan's end)"
+
+    def bound(side: str) -> str:
+        edge = entry[side]
+        if edge is None:
+            return ""
+        ratios = ", ".join(f"{r:.2f} × the {_BANDWIDTHS[o]}" for o, r in entry[f"{side}_ratios"].items())
+        where = "Lower bound (below" if side == "low" else "Upper bound (above"
+        return f" {where} it {fails[entry[side + '_limited_by']]}) = {ratios}."
+
+    subject = "this tuning holds for a mode" if key.startswith("plant.") else "the criteria hold"
+    room = [f"× {entry['high'] / value:.2f} up" if entry["high"] else "",
+            f"÷ {value / entry['low']:.2f} down" if entry["low"] else ""]  # fmt: skip
+    headroom = ", ".join(r for r in room if r)
+    return (f"{key} = {value:g} Hz ({name}): {subject} from {span('low')} to {span('high')}."
+            + bound("low") + bound("high") + (f" Headroom {headroom}." if headroom else ""))  # fmt: skip
+
+
+def analyze(
+    scenario: dict[str, Any],
+    out: str | Path,
+    *,
+    radius: float = MID_STROKE_RADIUS,
+    direction: float = 0.0,
+    phase_margin_deg: float = 30.0,
+    sensitivity_peak_db: float = 6.0,
+) -> dict[str, Any]:
+    """Write analysis.json and the figures (estimators, poles, loop, sensitivity, compliance, steps)
+    for a resolved scenario at rest with the wafer at ``radius`` (m) along ``direction`` (rad);
+    ``phase_margin_deg`` and ``sensitivity_peak_db`` are the tuning guidance's criteria. Returns the
+    summary."""
+    folder = Path(out)
+    where = {"radius": radius, "direction": direction}
+    freqs = np.logspace(-0.5, np.log10(0.45 * scenario["controller"]["rate_hz"]), 300)
+    resp = estimator_response(scenario, freqs, **where)
+    dt = 1.0 / scenario["controller"]["rate_hz"]
     servo = build_servo(scenario, build_robot(scenario, controller=True))
     marks = [1.0, 5.0, 10.0, 20.0, 50.0]
     at = {f"{m:g}_hz": int(np.argmin(np.abs(freqs - m))) for m in marks}
@@ -529,27 +869,19 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
         for name, h in resp["model_error"].items()
     }  # fmt: skip
     plant = build_plant(scenario)
+    theta0 = plant.model.inverse_kinematics(radius, direction)
+    _bode_figure(resp, folder / "estimators.png")
     summary = {
         "schema": "ddrobot.analysis/1",
-        "configuration": f"at rest at r = {MID_STROKE_RADIUS} m, direction 0",
+        "configuration": f"at rest at r = {radius:g} m, direction {direction:g} rad",
+        "radius_m": radius,
+        "direction_rad": direction,
         "model_ratio": resp["model_ratio"].tolist(),
         "estimators_with_model_error": estimators,
-        "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
-        "margins": {
-            fb: {k: m[k] for k in ("gain_db", "phase_deg", "delay_ms", "gain_crossover_hz",
-                                   "phase_crossover_hz", "stability_margin")}
-            for fb, m in loops.items()
-        },  # per variant, [motor 1, motor 2]: dB, deg, ms, Hz, Hz, min |1 + L|; loop broken at the torque
-        "compliance": stiffness,  # load torque on the link side of motor i -> its link angle / the wafer
-        "load_step": steps,  # 1 N m on motor 1's link side: wafer deviation (m/(N m)), times (ms)
-        "sensitivity": {
-            fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
-                 "complementary_peak_db": m["complementary_peak_db"]}
-            for fb, m in loops.items()
-        },  # fmt: skip
-        "natural_frequencies_hz": plant.natural_frequencies(
-            plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
-        ),
+        **loop_analysis(scenario, folder, **where),
+        "guidance": tuning_guidance(scenario, **where, phase_margin_deg=phase_margin_deg,
+                                    sensitivity_peak_db=sensitivity_peak_db),
+        "natural_frequencies_hz": plant.natural_frequencies(theta0),
         "firmware": {
             "dt_s": dt,
             "estimator": servo.estimator.discrete.coefficients(),
@@ -560,11 +892,7 @@ def analyze(scenario: dict[str, Any], out: str | Path) -> dict[str, Any]:
             "kp": np.broadcast_to(servo.motion.gains.kp, (2,)).tolist(),
             "kd": np.broadcast_to(servo.motion.gains.kd, (2,)).tolist(),
         },
-    }
-    _bode_figure(resp, folder / "estimators.png")
-    _pole_figure(poles, folder / "poles.png")
-    loop_figures(responses, loop_freqs, folder)
-    compliance_figure(compliances, loop_freqs, folder / "compliance.png")
+    }  # fmt: skip
     write_json(folder / "analysis.json", summary)
     return summary
 

@@ -172,11 +172,24 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
     from ddrobot.analysis import analyze
     from ddrobot.atomic import check_folder, writing
+    from ddrobot.simulation import build_robot
 
     scenario = sc.load(args.scenario, list(args.set or []))
+    lo, hi = build_robot(scenario, controller=False).arm.reach
+    if not lo < args.radius < hi:
+        raise InputError(
+            f"--radius: {args.radius:g} m is not allowed; inside the workspace, {lo:.4g} < r < {hi:.4g} m"
+        )
+    if not np.isfinite(args.direction):
+        raise InputError(f"--direction: {args.direction} is not allowed; a finite angle in rad")
+    if not 0 < args.phase_margin < 90:
+        raise InputError(f"--phase-margin: {args.phase_margin:g} is not allowed; degrees, 0 < value < 90")
+    if not 0 < args.max_ms < 40:
+        raise InputError(f"--max-ms: {args.max_ms:g} is not allowed; dB, 0 < value < 40")
     check_folder(args.out)
     with writing(args.out):
-        summary = analyze(scenario, args.out)
+        summary = analyze(scenario, args.out, radius=args.radius, direction=args.direction,
+                          phase_margin_deg=args.phase_margin, sensitivity_peak_db=args.max_ms)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
@@ -211,8 +224,21 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(
             f"{name:<17} at 5 Hz: gain {at['gain_db'][0]:+.2f} dB, phase {at['phase_deg'][0]:+.1f}° (motor 1)"
         )
+    print("radial reference step (linearized, no feedforward), wafer:")
+    for name, step in summary["reference_step"].items():
+        r = step["radial"]
+        text = ("linearly unstable" if step["unstable"] else
+                f"overshoot {r['overshoot_pct']:.1f} %, rise {num([r['rise_time_ms']], '.1f')} ms, "
+                f"settles into 2 % in {num([r['settling_time_ms']], '.0f')} ms")  # fmt: skip
+        print(f"{name:<17} {text}")
+    guide = summary["guidance"]
+    crit = guide["criteria"]
+    print(f"tuning guidance for {guide['variant']} (stable, phase margin ≥ {crit['phase_margin_deg']:g}°, "
+          f"Ms ≤ {crit['sensitivity_peak_db']:g} dB; one parameter at a time):")  # fmt: skip
+    for line in guide["statements"]:
+        print(f"  - {line}")
     print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png, loop.png, sensitivity.png, "
-          "compliance.png")
+          "compliance.png, steps.png")
     return 0
 
 
@@ -322,6 +348,14 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's radial move)")
     an.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
     an.add_argument("--out", required=True, help="output folder")
+    an.add_argument("--radius", type=float, default=0.45, metavar="M",
+                    help="wafer radius of the configuration, m (default 0.45: mid-stroke)")
+    an.add_argument("--direction", type=float, default=0.0, metavar="RAD",
+                    help="arm direction of the configuration, rad (default 0)")
+    an.add_argument("--phase-margin", type=float, default=30.0, metavar="DEG",
+                    help="tuning guidance: smallest phase margin, degrees (default 30)")
+    an.add_argument("--max-ms", type=float, default=6.0, metavar="DB",
+                    help="tuning guidance: largest sensitivity peak Ms, dB (default 6)")
     an.add_argument("--json", action="store_true", help="print the summary as JSON")
     an.set_defaults(func=_cmd_analyze)
 

@@ -101,7 +101,37 @@ def test_analyze_cli_writes_results(cli, tmp_path: Path) -> None:
     assert summary["loop"]["model-correction"]["stable"] and not summary["loop"]["raw"]["stable"]
     coeffs = summary["firmware"]["estimator"]
     assert coeffs and summary["firmware"]["kp"][0] == pytest.approx((2 * np.pi * 8) ** 2)
-    for name in ("estimators.png", "poles.png"):
+    for name in ("estimators.png", "poles.png", "loop.png", "sensitivity.png", "compliance.png", "steps.png"):
         assert (tmp_path / name).stat().st_size > 1000
+    step = summary["reference_step"]["model-correction"]
+    assert not step["unstable"] and 0 < step["radial"]["settling_time_ms"] < 500
+    assert summary["reference_step"]["conventional"]["unstable"]
+    guide = summary["guidance"]
+    assert guide["variant"] == "model-correction" and guide["statements"]
+    assert guide["parameters"]["controller.dob.bandwidth_hz"]["high"] > 5.0  # the scenario's 5 Hz holds
     bad = cli("analyze", "--out", str(tmp_path), "--set", "controller.observer.bandwidth_hz=-1")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    for flag, value in (("--radius", "0.9"), ("--phase-margin", "120"), ("--max-ms", "-1")):
+        bad = cli("analyze", "--out", str(tmp_path / "x"), flag, value)
+        assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and flag in bad.stderr, bad.stderr
+        assert not (tmp_path / "x").exists()
+
+
+def test_the_configuration_moves_the_linearization() -> None:
+    from ddrobot.analysis import linear_system
+    from ddrobot.simulation import build_plant
+
+    scenario = sc.load()
+    plant = build_plant(scenario)
+    # the springs are set for the 22 Hz mode at mid-stroke; closer in, the inertia and the modes change
+    near, mid = (plant.model.inverse_kinematics(r, 0.0) for r in (0.3, 0.45))
+    modes = [plant.natural_frequencies(theta)["locked_rotor"][0] for theta in (near, mid)]
+    assert modes[1] == pytest.approx(22.0, rel=1e-6) and modes[0] != pytest.approx(22.0, rel=1e-3)
+    at_mid, at_near = linear_system(scenario), linear_system(scenario, radius=0.3)
+    assert not np.allclose(at_mid.closed, at_near.closed)
+    np.testing.assert_allclose(at_near.jacobian, plant.model.jacobian(near))
+    # the arm's dynamics do not depend on its direction (a horizontal arm)
+    np.testing.assert_allclose(linear_system(scenario, direction=1.0).closed, at_mid.closed, atol=1e-9)
+    ratio_near = estimator_response(scenario, np.array([5.0]), radius=0.3)["model_ratio"]
+    ratio_mid = estimator_response(scenario, np.array([5.0]))["model_ratio"]
+    assert not np.allclose(ratio_near, ratio_mid)

@@ -1,0 +1,114 @@
+"""Step responses and tuning guidance (ddrobot.analysis): the step figures of a textbook second-order
+response against their closed forms, the linearized reference step against the nonlinear simulation
+of a small ``trajectory.kind = "step"``, and the guidance's bounds against the criteria themselves."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ddrobot import scenario as sc
+from ddrobot.analysis import (
+    linear_system,
+    loop_margins,
+    loop_response,
+    radial_step,
+    reference_step,
+    step_figures,
+    tuning_guidance,
+)
+
+
+@pytest.mark.parametrize("zeta", [0.3, 0.5, 0.7])
+def test_step_figures_of_a_second_order_response_match_closed_forms(zeta: float) -> None:
+    wn = 2 * np.pi * 5.0
+    t = np.linspace(0, 3.0, 300001)
+    wd = wn * math.sqrt(1 - zeta**2)
+    y = 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * t))
+    got = step_figures(y, t)
+    assert got["overshoot_pct"] == pytest.approx(100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)),
+                                                 abs=1e-3)  # fmt: skip
+    # 2 % settling: the last crossing of the band lies under the envelope exp(-ζ ωn t)/sqrt(1-ζ²) = 0.02
+    envelope = -math.log(0.02 * math.sqrt(1 - zeta**2)) / (zeta * wn)
+    assert 0.75 * envelope <= 1e-3 * got["settling_time_ms"] <= envelope
+    assert got["final"] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_step_figures_of_a_first_order_response() -> None:
+    tau = 0.02
+    t = np.linspace(0, 1.0, 100001)
+    got = step_figures(1 - np.exp(-t / tau), t)
+    assert got["overshoot_pct"] == 0.0
+    assert got["rise_time_ms"] == pytest.approx(1e3 * tau * math.log(9), rel=1e-3)  # ln(0.9/0.1)
+    assert got["settling_time_ms"] == pytest.approx(1e3 * tau * math.log(50), rel=1e-3)
+
+
+@pytest.mark.parametrize("feedback", ["model-correction", "observer"])  # the others: linearly unstable
+def test_reference_step_of_the_linear_loop_matches_the_simulation_at_small_amplitude(feedback: str) -> None:
+    from ddrobot.simulation import simulate
+
+    amplitude = 1e-5  # m: small, so the loop stays linear (Coulomb friction and ripple are off)
+    step = {"trajectory.kind": "step", "trajectory.r_start": 0.45, "trajectory.r_end": 0.45 + amplitude,
+            "trajectory.settle_s": 0.3, "plant.friction.coulomb": 0.0, "plant.ripple.amplitude": 0.0,
+            "sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0,
+            "controller.feedback": feedback}  # fmt: skip
+    scenario = sc.resolve(sc.load(), step)
+    linear = radial_step(linear_system(scenario), np.array([1.0, 0.0]), duration_s=0.3)
+    run = simulate(scenario).timeseries
+    simulated = (np.hypot(run["wafer_x"], run["wafer_y"]).to_numpy() - 0.45) / amplitude
+    n = len(linear["radial"])
+    np.testing.assert_allclose(simulated[:n], linear["radial"], rtol=0, atol=2e-3)
+    assert linear["radial"][-1] == pytest.approx(1.0, abs=0.02)
+    # the reference reaches the loop one period after t = 0, in both
+    assert linear["radial"][1] == 0.0 and abs(simulated[1]) < 1e-6
+
+
+def test_reference_step_per_motor_superposes_to_the_radial_step() -> None:
+    loop = linear_system(sc.load())
+    radial = radial_step(loop, np.array([1.0, 0.0]), duration_s=0.2)
+    dtheta = np.linalg.solve(loop.jacobian, [1.0, 0.0])
+    parts = [reference_step(loop, dtheta[m] * np.eye(2)[m], duration_s=0.2)["wafer"] for m in (0, 1)]
+    np.testing.assert_allclose(parts[0] + parts[1], radial["wafer"], atol=1e-12)
+
+
+def _holds(scenario: dict, key: str, value: float, criteria: dict) -> bool:
+    """The criteria evaluated from scratch: stable, PM and Ms at both motors."""
+    changed = sc.resolve(scenario, {key: value})
+    loop = linear_system(changed)
+    if np.abs(np.linalg.eigvals(loop.closed)).max() >= 1:
+        return False
+    f = np.logspace(-1, np.log10(999.9), 600)
+    margins = [loop_margins(loop_response(loop.a, loop.b, loop.c, loop.dt, m, f), f, loop.dt) for m in (0, 1)]
+    return all(m["phase_deg"] is not None and m["phase_deg"] >= criteria["phase_margin_deg"]
+               and m["sensitivity_peak_db"] <= criteria["sensitivity_peak_db"] for m in margins)  # fmt: skip
+
+
+def test_guidance_bounds_are_where_the_criteria_stop_holding() -> None:
+    scenario = sc.load()
+    guide = tuning_guidance(scenario, points=9)
+    criteria = guide["criteria"]
+    assert guide["current"]["failed"] is None
+    checked = 0
+    for key, entry in guide["parameters"].items():
+        assert _holds(scenario, key, entry["value"], criteria)
+        for side, outward in (("low", 1 / 1.05), ("high", 1.05)):
+            edge = entry.get(side)
+            if edge is None:
+                continue
+            assert _holds(scenario, key, edge, criteria), (key, side, edge)
+            assert not _holds(scenario, key, edge * outward, criteria), (key, side, edge)
+            checked += 1
+    assert checked >= 3
+    # the notch's centre does not act on the model-correction loop, the observer's bandwidth does
+    assert "controller.notch.center_hz" not in guide["parameters"]
+    assert "controller.observer.bandwidth_hz" in guide["parameters"]
+    assert len(guide["statements"]) == len(guide["parameters"])
+
+
+def test_guidance_for_the_conventional_loop_leaves_out_the_observer() -> None:
+    guide = tuning_guidance(sc.resolve(sc.load(), {"controller.feedback": "conventional"}), points=5)
+    assert guide["current"]["failed"] == "unstable"
+    assert "controller.observer.bandwidth_hz" not in guide["parameters"]
+    assert all("already" in line for line in guide["statements"])

@@ -570,7 +570,7 @@ def _pole_figure(poles: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
-def _loop_frequencies(scenario: dict[str, Any], points: int = 3000) -> np.ndarray:
+def _loop_frequencies(scenario: dict[str, Any], points: int = 1200) -> np.ndarray:
     """Hz: log-spaced from 0.1 Hz to just below the Nyquist frequency of the servo."""
     return np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), points)
 

@@ -195,6 +195,41 @@ def _stability_table(loops: dict[str, dict[str, Any]], variants: dict[str, dict[
     )
 
 
+def _servo_section(servo: dict[str, Any] | None, fig: dict[str, str], folder: Path) -> str:
+    """Margins, S/T peaks, compliance and step responses of every variant (``ddrobot analyze``)."""
+    if not servo:
+        return "<p>Not computed.</p>"
+    rows = []
+    for name, m in servo["margins"].items():
+        sens, comp = servo["sensitivity"][name], servo["compliance"][name]
+        load, ref = servo["load_step"][name], servo["reference_step"][name]
+        radial = ref["radial"]
+        rows.append([
+            html.escape(name), fmt(m["phase_deg"]), fmt(m["gain_db"]), fmt(m["delay_ms"]),
+            fmt(m["gain_crossover_hz"]), fmt(sens["peak_db"]), fmt(sens["complementary_peak_db"]),
+            fmt(comp["wafer_peak_m_per_nm"], 1e6),
+            "unstable" if load["unstable"] else f"{fmt(load['peak_wafer_m_per_nm'], 1e6)} µm at "
+            f"{fmt(load['peak_time_ms'])} ms, {fmt(load['settling_time_ms'])} ms",
+            "unstable" if ref["unstable"] else f"{fmt(radial['overshoot_pct'], digits=2)} %, "
+            f"{fmt(radial['rise_time_ms'])} ms, {fmt(radial['settling_time_ms'])} ms",
+        ])  # fmt: skip
+    head = ["feedback", "phase margin [deg]", "gain margin [dB]", "delay margin [ms]", "gain crossover [Hz]",
+            "Ms [dB]", "Mt [dB]", "wafer compliance peak [µm/(N m)]",
+            "1 N m load step: wafer peak, time, settling (5 %)",
+            "radial step: overshoot, rise 10–90 %, settling (2 %)"]  # fmt: skip
+    shown = ("loop", "sensitivity", "compliance", "steps")
+    images = "".join(_image(folder, fig[k]) for k in shown if k in fig)
+    return (
+        f"<p>The loop linearized at rest at r = {MID_STROKE_RADIUS:g} m, as above. Margins: the loop broken "
+        "at one motor's torque input with the other loop closed (motor 1, 2; python-control on the sampled "
+        "response); Ms and Mt: the peaks of S = 1/(1 + L) and T = L/(1 + L); compliance: link-side load "
+        "torque to the wafer; steps: the linearized closed loop, no feedforward (the tests hold it to a "
+        "small simulated step within 0.2 % of the step). <code>ddrobot analyze</code> adds the tuning "
+        "guidance for a scenario.</p>"
+        + table(head, rows) + images
+    )
+
+
 def _robustness_table(rows: list[dict[str, Any]]) -> str:
     out = []
     for row in rows:
@@ -539,6 +574,8 @@ def render(folder: Path) -> str:
         "of a "
         "percent per period; this can.</p>",
         _stability_table(loops, variants),
+        "<h3>Margins, sensitivity, compliance and step responses</h3>",
+        _servo_section(metrics.get("servo_analysis"), fig, folder),
         "<h2>Metrics per feedback variant</h2>",
         _variant_table(variants),
         "<h3>RMS velocity error [rad/s] of every estimate, against the true rotor velocity and its "

@@ -23,6 +23,7 @@ from ddrobot.analysis import (
     closed_loop_poles,
     estimator_error_summary,
     estimator_response,
+    loop_analysis,
     pole_summary,
     write_estimator_figure,
 )
@@ -309,7 +310,8 @@ def reproduce(
     load = load_jobs(base, folder)
     results = run_jobs(main + load + robust + fair, workers, progress, desc="reproduce")
     variants = {v: results[v] for v in VARIANTS}
-    loops = {v: _linear(sc.resolve(base, {"controller.feedback": v})) for v in VARIANTS}
+    servo = loop_analysis(base, folder)  # margins, S/T, compliance, steps; poles.png, loop.png, ...
+    loops = {v: servo["loop"][v] for v in VARIANTS}
     load_result = load_disturbance(folder, results)
     claims = evaluate_claims(
         variants["conventional"],
@@ -335,6 +337,7 @@ def reproduce(
     write_estimator_figure(response, folder / "estimators.png")
     figures = write_figures(folder, VARIANTS, list(LOAD_EXPERIMENTS))
     figures["estimators"] = "estimators.png"
+    figures |= {name: f"{name}.png" for name in ("poles", "loop", "sensitivity", "compliance", "steps")}
     write_html([folder / "model-correction", folder / "conventional"], folder / "playback.html")
     metrics = {
         "schema": "ddrobot.reproduce/1",
@@ -345,6 +348,7 @@ def reproduce(
         "robustness": rows,
         "fair_comparison": fair_result,
         "loop_stability": loops,
+        "servo_analysis": {k: v for k, v in servo.items() if k != "loop"},  # as analysis.json has them
         "load_disturbance": load_result,
         "estimators": estimator_error_summary(response, cutoff),
         "figures": figures,

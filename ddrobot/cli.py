@@ -273,6 +273,15 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from ddrobot.tune import execute
+
+    run = execute(args.spec, args.out, workers=args.workers, scheduler=args.scheduler, trials=args.trials,
+                  force=args.force, progress=sys.stderr.isatty())  # fmt: skip
+    print(run.report())
+    return 0
+
+
 def _cmd_play(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
@@ -404,6 +413,15 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--controller", action="store_true", help="also run the motion controller (τ, v, d̂)")
     replay.add_argument("--out", required=True, help="output folder: replay.parquet, replay.png, replay.json")
     replay.set_defaults(func=_cmd_replay)
+
+    tune = sub.add_parser("tune", help="robust tuning of every feedback variant on Dask (resumable)")
+    tune.add_argument("spec", help="tune spec TOML (see experiments/robust_tuning.toml, docs/tuning.md)")
+    tune.add_argument("--out", required=True, help="output folder: journal, tuning.json, best/, summary.html")
+    tune.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: cores)")
+    tune.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, tcp://host:port")
+    tune.add_argument("--trials", type=int, metavar="N", help="finished trials per variant (default: spec's)")
+    tune.add_argument("--force", action="store_true", help="start over in a folder tuned with another spec")
+    tune.set_defaults(func=_cmd_tune)
     return parser
 
 

@@ -1,0 +1,1013 @@
+"""Robust tuning of the feedback variants: ``ddrobot tune SPEC --out DIR`` (docs/tuning.md).
+
+For each feedback variant, Optuna searches the controller parameters that minimize a worst-case
+(or mean) metric over a set of plant cases while the loop, linearized in every case, stays stable
+with margin. Trials run on Dask (the cluster options of ``ddrobot sweep``) and are stored in an
+Optuna journal in the output folder, so a rerun resumes.
+
+Tune spec (TOML)
+----------------
+::
+
+    description = "what the tuning asks"      # optional, the summary's title
+    [tune]
+    base = "paper_radial_move.toml"           # scenario file relative to the spec, or an inline
+                                              # [tune.base] table; default: the paper's
+    variants = ["conventional", "model-correction"]   # default: all five
+    trials = 100                              # finished trials per variant (--trials overrides)
+    sampler = "tpe"                           # "tpe" (default) or "cmaes" (needs the cmaes package)
+    seed = 0
+    [set]                                     # optional: overrides for every case
+    "trajectory.settle_s" = 0.3
+    [parameters."controller.pd.bandwidth_hz"] # one table per tuned scenario key
+    low = 2.0                                 # interval, in the key's unit
+    high = 20.0
+    log = true                                # optional: sample on a log scale (low > 0)
+    variants = ["model-correction"]           # optional: tuned for these variants only
+    [cases]                                   # optional (default: the base scenario alone)
+    grid = { "plant.flex.frequency_hz" = [15.0, 35.0] }            # cartesian product
+    zip = { "plant.payload.mass" = [0.0, 1.0], "plant.payload.inertia" = [0.0, 5e-3] }  # together
+    # or, instead of zip: a Latin hypercube sample (scipy.stats.qmc), combined with grid by product
+    # sample = { n = 8, seed = 0, ranges = { "controller.model.mass_scale" = [0.85, 1.15] } }
+    [objective]
+    metric = "wafer_error_rms_m"              # a metric of a run, flattened (docs/results.md); a
+                                              # per-motor name without .m1/.m2 takes the worse motor
+    aggregate = "worst"                       # over the cases: "worst" (max) or "mean"
+    [constraints]                             # every case must satisfy them
+    stable = true                             # the linearized closed loop (default true)
+    phase_margin_deg = 30.0                   # optional: minimum phase margin, degrees
+    gain_margin_db = 6.0                      # optional: minimum gain margin, dB
+    sensitivity_peak_db = 6.0                 # optional: maximum of |S| (Ms), dB
+    no_saturation = true                      # optional: no torque is ever clipped (default false)
+
+A trial sets the parameters of one variant and evaluates every case: the loop linearized at
+mid-stroke (:func:`ddrobot.analysis.linear_system`) broken at each motor's torque command in turn
+(:func:`~ddrobot.analysis.loop_margins` on 600 frequencies from 0.1 Hz to 0.4999 × the servo rate);
+if every linear constraint holds, the nonlinear simulation of every case (objective, saturation).
+A trial that fails a constraint is infeasible; it is recorded with the constraint, the case and
+the value (``failed``, ``failed_case``, ``failed_value``). A run that fails or diverges, or whose
+metric is undefined (null), makes the trial infeasible too (constraint ``runs``).
+
+Output folder
+-------------
+``spec.toml`` (the resolved spec, base inlined), ``study.journal`` (the Optuna studies, one per
+variant, named by the variant), ``history.parquet`` (every trial), ``tuning.json`` (per variant the
+best feasible trial, its worst-case objective and margins), ``best/<variant>.toml`` (a scenario
+file ``ddrobot simulate`` accepts: the base scenario with the best parameters), ``pareto.png``,
+``history.png`` and ``summary.html`` (written last). A rerun with the same spec continues the
+studies until every variant has ``trials`` finished trials; a trial an interrupted run left
+running is marked failed and its parameters evaluated again. Another spec on the same folder is an
+error unless ``force=True``, which starts over.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import time
+import warnings
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from controllers import FEEDBACK_VARIANTS
+from ddrobot import scenario as sc
+from ddrobot.atomic import atomic_write_text, check_folder, writing
+from ddrobot.errors import ClusterLost, InputError
+from ddrobot.sweep import Case, _base, _client, check_workers, run_case
+from ddrobot.sweep import parse_spec as parse_sweep_spec
+from ddrobot.urdf_io import read_urdf_text
+
+if TYPE_CHECKING:
+    import optuna
+
+__all__ = [
+    "AGGREGATES",
+    "CONSTRAINT_NAMES",
+    "SAMPLERS",
+    "SCHEMA",
+    "SHIPPED_RESULT",
+    "Constraints",
+    "Objective",
+    "Parameter",
+    "TuneRun",
+    "TuneSpec",
+    "evaluate_trial",
+    "execute",
+    "linear_case",
+    "load_spec",
+    "open_studies",
+    "parse_spec",
+    "read_tuning",
+    "tuned_scenario",
+]
+
+SCHEMA = "ddrobot.tune/1"
+SPEC, JOURNAL, SUMMARY = "spec.toml", "study.journal", "summary.html"
+SHIPPED_RESULT = sc.EXPERIMENTS / "robust_tuning_result"  # experiments/robust_tuning.toml, tuned
+SPEC_KEYS = ("description", "tune", "set", "parameters", "cases", "objective", "constraints")
+TUNE_KEYS = ("base", "variants", "trials", "sampler", "seed")
+PARAMETER_KEYS = ("low", "high", "log", "variants")
+CASES_KEYS = ("grid", "zip", "sample")
+SAMPLE_KEYS = ("n", "seed", "ranges")
+OBJECTIVE_KEYS = ("metric", "aggregate")
+SAMPLERS = ("tpe", "cmaes")
+AGGREGATES = ("worst", "mean")
+# In the order they are checked; "runs" (analysis and simulations ran, none diverged, the objective
+# is defined) always applies.
+CONSTRAINT_NAMES = ("stable", "phase_margin_deg", "gain_margin_db", "sensitivity_peak_db", "no_saturation")
+LINEAR_CONSTRAINTS = CONSTRAINT_NAMES[:4]
+RUNS = "runs"
+FEEDBACK_KEY = "controller.feedback"
+PENALTY = 1e9  # the value told to Optuna for an infeasible trial: PENALTY × (1 + Σ violations)
+LOOP_FREQUENCIES = 600  # log-spaced, from LOW_HZ to NYQUIST_FRACTION × the servo rate
+LOW_HZ, NYQUIST_FRACTION = 0.1, 0.4999
+IN_FLIGHT_PER_WORKER = 2  # trials submitted per worker, so a worker never waits for the next
+SEED_STRIDE = 1000  # sampler seed = seed + SEED_STRIDE × variant index + trials already stored
+
+
+# --------------------------------------------------------------------------------------------- spec
+@dataclass(frozen=True)
+class Parameter:
+    """One tuned scenario key: its interval (in the key's unit) and the variants it is tuned for.
+
+    A key whose default is a whole number is tuned over whole numbers; a per-motor key gets one
+    value for every motor.
+    """
+
+    key: str
+    low: float
+    high: float
+    log: bool = False
+    integer: bool = False
+    variants: tuple[str, ...] = ()
+
+    def suggest(self, trial: optuna.Trial) -> float | int:
+        """The trial's value of this parameter (Optuna's suggest API)."""
+        if self.integer:
+            return trial.suggest_int(self.key, int(self.low), int(self.high), log=self.log)
+        return trial.suggest_float(self.key, self.low, self.high, log=self.log)
+
+
+@dataclass(frozen=True)
+class Objective:
+    """What a trial minimizes: ``metric`` of every case, combined by ``aggregate`` (worst or mean)."""
+
+    metric: str = "wafer_error_rms_m"
+    aggregate: str = "worst"
+
+    def of_case(self, metrics: dict[str, Any]) -> float | None:
+        """The metric in one run's flattened metrics (the worse motor of a per-motor name); None if
+        it is undefined (NaN) or missing."""
+        if self.metric in metrics:
+            values = [metrics[self.metric]]
+        else:
+            pattern = re.compile(rf"{re.escape(self.metric)}\.m\d+")
+            values = [v for k, v in metrics.items() if pattern.fullmatch(k)]
+        numbers = [float(v) for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        if not numbers or len(numbers) != len(values) or not all(math.isfinite(v) for v in numbers):
+            return None
+        return max(numbers)
+
+    def combine(self, values: list[float]) -> float:
+        """The trial's objective from the cases' values."""
+        return max(values) if self.aggregate == "worst" else float(np.mean(values))
+
+    def check(self, metrics: dict[str, Any]) -> None:
+        """InputError unless ``metric`` names one of ``metrics`` (a run's flattened metrics) or a
+        per-motor metric of them."""
+        motors = {re.sub(r"\.m\d+$", "", k) for k in metrics if re.search(r"\.m\d+$", k)}
+        if self.metric not in metrics and self.metric not in motors:
+            names = sorted(k for k, v in metrics.items() if isinstance(v, int | float)) + sorted(motors)
+            raise InputError(
+                f"tune spec objective.metric: {self.metric!r} is not allowed; a metric of a run: "
+                + ", ".join(names)
+            )
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """The linear and nonlinear requirements on every case (None or False: not required).
+
+    Units: degrees, dB. A loop whose response crosses 0 dB nowhere has no phase margin to fail;
+    one that crosses -180° nowhere no gain margin.
+    """
+
+    stable: bool = True
+    phase_margin_deg: float | None = None
+    gain_margin_db: float | None = None
+    sensitivity_peak_db: float | None = None
+    no_saturation: bool = False
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The constraints in force, in the order they are checked, then ``runs``."""
+        return (*(n for n in CONSTRAINT_NAMES if getattr(self, n) not in (None, False)), RUNS)
+
+
+def _limit(constraints: Constraints, name: str, cases: list[dict[str, Any]]) -> tuple[float, int | None]:
+    """(violation, worst case) of a linear constraint over the cases' analyses: > 0 is violated."""
+    key, sign, bound = {
+        "stable": ("spectral_radius", 1.0, 1.0),
+        "phase_margin_deg": ("phase_margin_deg", -1.0, constraints.phase_margin_deg),
+        "gain_margin_db": ("gain_margin_db", -1.0, constraints.gain_margin_db),
+        "sensitivity_peak_db": ("sensitivity_peak_db", 1.0, constraints.sensitivity_peak_db),
+    }[name]
+    values = [(sign * c[key], i) for i, c in enumerate(cases) if c.get(key) is not None]
+    if not values:
+        return -1.0, None  # no crossover in any case: nothing to violate
+    worst, case = max(values)
+    return float(worst - sign * bound), case
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """A parsed tune spec (see the module docstring for the TOML format)."""
+
+    base: dict[str, Any]
+    fixed: dict[str, Any]
+    variants: tuple[str, ...]
+    parameters: tuple[Parameter, ...]
+    grid: dict[str, list[Any]]
+    zipped: dict[str, list[Any]]
+    sample: dict[str, Any] | None
+    objective: Objective
+    constraints: Constraints
+    trials: int = 50
+    sampler: str = "tpe"
+    seed: int = 0
+    description: str = ""
+
+    def tuned(self, variant: str) -> tuple[Parameter, ...]:
+        """The parameters tuned for ``variant``."""
+        return tuple(p for p in self.parameters if variant in p.variants)
+
+    def sampled(self) -> dict[str, list[float]]:
+        """The Latin hypercube points of ``[cases] sample`` as parallel lists (key -> values)."""
+        if self.sample is None:
+            return {}
+        from scipy.stats import qmc
+
+        ranges = self.sample["ranges"]
+        unit = qmc.LatinHypercube(d=len(ranges), rng=self.sample["seed"]).random(self.sample["n"])
+        lows = np.array([lo for lo, _ in ranges.values()])
+        highs = np.array([hi for _, hi in ranges.values()])
+        points = lows + unit * (highs - lows)
+        return {k: [float(v) for v in points[:, i]] for i, k in enumerate(ranges)}
+
+    @cached_property
+    def cases(self) -> list[Case]:
+        """The plant cases: base ⊕ [set] ⊕ each case's values, resolved and checked (sweep cases)."""
+        zipped = self.zipped or self.sampled()
+        data: dict[str, Any] = {"base": self.base, "set": self.fixed, "grid": self.grid, "zip": zipped}
+        return parse_sweep_spec(data).cases()
+
+    def scenario(self, variant: str, params: dict[str, Any], case: dict[str, Any] | None = None) -> dict:
+        """A case's scenario (default: the nominal one, base ⊕ [set]) with ``variant`` and ``params``."""
+        start = case if case is not None else sc.resolve(self.base, self.fixed)
+        return sc.resolve(start, {FEEDBACK_KEY: variant, **params})
+
+    def to_data(self) -> dict[str, Any]:
+        """The spec as TOML data, base inlined: a valid spec giving the same cases and studies."""
+        tune = {"base": self.base, "variants": list(self.variants), "trials": self.trials,
+                "sampler": self.sampler, "seed": self.seed}  # fmt: skip
+        cases: dict[str, Any] = {k: v for k, v in (("grid", self.grid), ("zip", self.zipped)) if v}
+        if self.sample is not None:
+            cases["sample"] = self.sample
+        parameters = {
+            p.key: {"low": p.low, "high": p.high, "log": p.log, "variants": list(p.variants)}
+            for p in self.parameters
+        }
+        constraints = {n: getattr(self.constraints, n) for n in CONSTRAINT_NAMES}
+        return {
+            "description": self.description, "tune": tune, "set": self.fixed, "parameters": parameters,
+            "cases": cases,
+            "objective": {"metric": self.objective.metric, "aggregate": self.objective.aggregate},
+            "constraints": {k: v for k, v in constraints.items() if v is not None},
+        }  # fmt: skip
+
+    def to_toml(self) -> str:
+        """:meth:`to_data` as TOML text."""
+        import tomli_w
+
+        return tomli_w.dumps(self.to_data())
+
+
+def _identity(data: dict[str, Any]) -> dict[str, Any]:
+    """A spec's data without what a rerun may change (the number of trials)."""
+    out = json.loads(json.dumps(data))
+    out.get("tune", {}).pop("trials", None)
+    return out
+
+
+def _table(data: dict[str, Any], field: str, name: str, allowed: tuple[str, ...] | None = None) -> dict:
+    """``data[field]`` (a table, default empty) named ``name`` in errors, its keys checked against
+    ``allowed``."""
+    table = data.get(field, {})
+    if not isinstance(table, dict):
+        raise InputError(f"tune spec {name}: {table!r} is not allowed; it must be a table")
+    unknown = sorted(set(table) - set(allowed)) if allowed is not None else []
+    if unknown:
+        raise InputError(f"tune spec {name}.{unknown[0]}: unknown key; allowed: {', '.join(allowed or ())}")
+    return table
+
+
+def _number(name: str, value: Any, allowed: str = "a number") -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise InputError(f"tune spec {name}: {value!r} is not allowed; {allowed}")
+    return float(value)
+
+
+def _whole(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise InputError(f"tune spec {name}: {value!r} is not allowed; a whole number ≥ {low}")
+    return value
+
+
+def _flag(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise InputError(f"tune spec {name}: {value!r} is not allowed; true or false")
+    return value
+
+
+def _lists(name: str, table: dict[str, Any]) -> dict[str, list[Any]]:
+    for key, values in table.items():
+        if not isinstance(values, list) or not values:
+            raise InputError(f"tune spec {name}.{key}: {values!r} is not allowed; a non-empty list of values")
+    return table
+
+
+def _variants(name: str, value: Any, allowed: tuple[str, ...]) -> tuple[str, ...]:
+    if (
+        not isinstance(value, list)
+        or not value
+        or any(v not in allowed for v in value)
+        or len(set(value)) != len(value)
+    ):
+        raise InputError(
+            f"tune spec {name}: {value!r} is not allowed; a non-empty list of distinct variants of "
+            + ", ".join(allowed)
+        )
+    return tuple(value)
+
+
+def _parameter(key: str, table: Any, nominal: dict[str, Any], variants: tuple[str, ...]) -> Parameter:
+    name = f"parameters.{key}"
+    if not isinstance(table, dict):
+        raise InputError(
+            f"tune spec {name}: {table!r} is not allowed; a table with low, high (log, variants)"
+        )
+    table = _table({key: table}, key, name, PARAMETER_KEYS)
+    try:
+        default = sc.get(nominal, key)
+    except InputError:
+        raise InputError(f"tune spec {name}: unknown key; a numeric scenario key") from None
+    numeric = isinstance(default, int | float) and not isinstance(default, bool)
+    if key == FEEDBACK_KEY or not (numeric or (isinstance(default, list) and default)):
+        raise InputError(
+            f"tune spec {name}: {default!r} is not a number; only numeric scenario keys are tuned"
+        )
+    for bound in ("low", "high"):
+        if bound not in table:
+            raise InputError(f"tune spec {name}.{bound}: missing; give the interval as low and high")
+    low, high = _number(f"{name}.low", table["low"]), _number(f"{name}.high", table["high"])
+    if not low < high:
+        raise InputError(f"tune spec {name}.high: {high!r} is not allowed; greater than low = {low!r}")
+    log = _flag(f"{name}.log", table.get("log", False))
+    if log and low <= 0:
+        raise InputError(f"tune spec {name}.low: {low!r} is not allowed; > 0 with log = true")
+    integer = isinstance(default, int) and not isinstance(default, bool)
+    if integer and (low != int(low) or high != int(high)):
+        raise InputError(f"tune spec {name}: [{low!r}, {high!r}] is not allowed; whole numbers (the key is)")
+    tuned = _variants(f"{name}.variants", table.get("variants", list(variants)), variants)
+    for variant in tuned:
+        for bound, value in (("low", low), ("high", high)):
+            try:
+                sc.resolve(nominal, {FEEDBACK_KEY: variant, key: int(value) if integer else value})
+            except InputError as exc:
+                raise InputError(f"tune spec {name}.{bound}: {exc}") from None
+    return Parameter(key, low, high, log, integer, tuned)
+
+
+def _sample(table: dict[str, Any]) -> dict[str, Any]:
+    table = _table({"sample": table}, "sample", "cases.sample", SAMPLE_KEYS)
+    n = _whole("cases.sample.n", table.get("n"), 1)
+    seed = _whole("cases.sample.seed", table.get("seed", 0), 0)
+    ranges = _table(table, "ranges", "cases.sample.ranges")
+    if not ranges:
+        raise InputError("tune spec cases.sample.ranges: {} is not allowed; a table of key = [low, high]")
+    out: dict[str, list[float]] = {}
+    for key, bounds in ranges.items():
+        name = f"cases.sample.ranges.{key}"
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            raise InputError(f"tune spec {name}: {bounds!r} is not allowed; [low, high]")
+        lo, hi = (_number(name, b, "[low, high], two numbers") for b in bounds)
+        if lo > hi:
+            raise InputError(f"tune spec {name}: {bounds!r} is not allowed; low ≤ high")
+        out[key] = [lo, hi]
+    return {"n": n, "seed": seed, "ranges": out}
+
+
+def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> TuneSpec:
+    """A tune spec from its data (the parsed TOML); a relative base is read from ``base_dir``.
+
+    Every field is checked, every case resolved and every parameter's interval checked against the
+    key's allowed range: a mistake is one InputError naming the field, the value and what is allowed.
+    """
+    unknown = sorted(set(data) - set(SPEC_KEYS))
+    if unknown:
+        raise InputError(f"tune spec {unknown[0]}: unknown key; allowed: {', '.join(SPEC_KEYS)}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise InputError(f"tune spec description: {description!r} is not allowed; a string")
+    tune = _table(data, "tune", "tune", TUNE_KEYS)
+    base = tune.get("base")
+    if base is not None and not isinstance(base, str | dict):
+        raise InputError(f"tune spec tune.base: {base!r} is not allowed; a scenario file name or a table")
+    base_scenario = _base(base, Path(base_dir))
+    variants = _variants("tune.variants", tune.get("variants", list(FEEDBACK_VARIANTS)), FEEDBACK_VARIANTS)
+    trials = _whole("tune.trials", tune.get("trials", 50), 1)
+    sampler = tune.get("sampler", "tpe")
+    if sampler not in SAMPLERS:
+        raise InputError(f"tune spec tune.sampler: {sampler!r} is not allowed; one of {', '.join(SAMPLERS)}")
+    seed = _whole("tune.seed", tune.get("seed", 0), 0)
+    fixed = _table(data, "set", "set")
+    if FEEDBACK_KEY in fixed:
+        raise InputError(f"tune spec set.{FEEDBACK_KEY}: not allowed; the variants are [tune] variants")
+    nominal = sc.resolve(base_scenario, fixed)
+    parameters = tuple(
+        _parameter(k, t, nominal, variants) for k, t in _table(data, "parameters", "parameters").items()
+    )
+    for p in parameters:
+        if p.key in fixed:
+            raise InputError(
+                f"tune spec parameters.{p.key}: not allowed; the key is also in [set] (give it one role)"
+            )
+    for variant in variants:
+        if not any(variant in p.variants for p in parameters):
+            raise InputError(f"tune spec parameters: variant {variant!r} has no parameter to tune")
+    cases = _table(data, "cases", "cases", CASES_KEYS)
+    grid = _lists("cases.grid", _table(cases, "grid", "cases.grid"))
+    zipped = _lists("cases.zip", _table(cases, "zip", "cases.zip"))
+    if zipped and "sample" in cases:
+        raise InputError("tune spec cases.sample: not allowed with cases.zip; give one of them")
+    lengths = {len(v) for v in zipped.values()}
+    if len(lengths) > 1:
+        raise InputError(
+            f"tune spec cases.zip: lists of {sorted(lengths)} values; they must be of equal length"
+        )
+    sample = _sample(cases["sample"]) if "sample" in cases else None
+    tuned = {p.key for p in parameters}
+    seen: set[str] = set()
+    for section, keys in (
+        ("grid", grid),
+        ("zip", zipped),
+        ("sample.ranges", (sample or {}).get("ranges", {})),
+    ):
+        for key in keys:
+            if key == FEEDBACK_KEY or key in tuned or key in fixed or key in seen:
+                raise InputError(
+                    f"tune spec cases.{section}.{key}: not allowed; the key is also tuned, in [set], in "
+                    "another case table, or the variant (give each key one role)"
+                )
+            seen.add(key)
+    objective = _table(data, "objective", "objective", OBJECTIVE_KEYS)
+    metric = objective.get("metric", Objective.metric)
+    if not isinstance(metric, str) or not metric:
+        raise InputError(f"tune spec objective.metric: {metric!r} is not allowed; a metric name")
+    aggregate = objective.get("aggregate", Objective.aggregate)
+    if aggregate not in AGGREGATES:
+        raise InputError(
+            f"tune spec objective.aggregate: {aggregate!r} is not allowed; one of {', '.join(AGGREGATES)}"
+        )
+    raw = _table(data, "constraints", "constraints", CONSTRAINT_NAMES)
+    limits: dict[str, Any] = {}
+    for name in CONSTRAINT_NAMES:
+        if name in raw:
+            flag = name in ("stable", "no_saturation")
+            limits[name] = (
+                _flag(f"constraints.{name}", raw[name]) if flag else _number(f"constraints.{name}", raw[name])
+            )
+    spec = TuneSpec(
+        base=base_scenario, fixed=fixed, variants=variants, parameters=parameters, grid=grid, zipped=zipped,
+        sample=sample, objective=Objective(metric, aggregate), constraints=Constraints(**limits),
+        trials=trials, sampler=sampler, seed=seed, description=description,
+    )  # fmt: skip
+    spec.cases  # noqa: B018 (every case resolved and checked now, before anything runs)
+    return spec
+
+
+def load_spec(spec: str | os.PathLike[str] | dict[str, Any] | TuneSpec) -> TuneSpec:
+    """A tune spec from a TOML file, a dict (paths relative to the working directory) or itself."""
+    if isinstance(spec, TuneSpec):
+        return spec
+    if isinstance(spec, dict):
+        return parse_spec(json.loads(json.dumps(spec)))
+    path = Path(spec)
+    return parse_spec(sc.read_toml(path, "tune spec"), path.parent)
+
+
+# ------------------------------------------------------------------------------- one trial (worker)
+def _extreme(pick: Callable[..., float], values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(pick(known)) if known else None
+
+
+def linear_case(scenario: dict[str, Any], stop_unstable: bool = False) -> dict[str, float | None]:
+    """The linear view of one case: the spectral radius of the closed loop (< 1: stable) and, with
+    the loop broken at each motor's torque command in turn, the smallest phase margin (degrees) and
+    gain margin (dB) and the largest sensitivity peak Ms (dB) over the motors (None: no crossover;
+    not computed for an unstable loop with ``stop_unstable``)."""
+    from ddrobot.analysis import linear_system, loop_margins, loop_response
+
+    loop = linear_system(scenario)
+    out: dict[str, float | None] = {"spectral_radius": float(np.abs(np.linalg.eigvals(loop.closed)).max())}
+    if stop_unstable and out["spectral_radius"] >= 1.0:
+        return out
+    top = NYQUIST_FRACTION * scenario["controller"]["rate_hz"]
+    freqs = np.logspace(np.log10(LOW_HZ), np.log10(top), LOOP_FREQUENCIES)
+    margins = [
+        loop_margins(loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs), freqs, loop.dt)
+        for m in range(loop.b.shape[1])
+    ]
+    out["phase_margin_deg"] = _extreme(min, [m["phase_deg"] for m in margins])
+    out["gain_margin_db"] = _extreme(min, [m["gain_db"] for m in margins])
+    out["sensitivity_peak_db"] = _extreme(max, [m["sensitivity_peak_db"] for m in margins])
+    return out
+
+
+def _linear_failure(
+    constraints: Constraints, records: list[dict[str, Any]], violations: dict[str, float]
+) -> dict[str, Any]:
+    """Update the linear constraints' violations from the cases analysed so far; the first one
+    violated (constraint, case, value) or {}."""
+    failed: dict[str, Any] = {}
+    for name in LINEAR_CONSTRAINTS:
+        if name in violations:
+            violations[name], case = _limit(constraints, name, records)
+            if violations[name] > 0 and not failed and case is not None:
+                key = {"stable": "spectral_radius"}.get(name, name)
+                failed = {"failed": name, "failed_case": case, "failed_value": records[case][key]}
+    return failed
+
+
+def _error_text(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _outcome(cases: list[dict[str, Any]], violations: dict[str, float], **fields: Any) -> dict[str, Any]:
+    """A trial's result: the cases, summaries over them, the violations and the verdict."""
+
+    def over(pick: Callable[..., float], key: str) -> float | None:
+        return _extreme(pick, [c.get(key) for c in cases])
+
+    result = {
+        "objective": None, "failed": None, "failed_case": None, "failed_value": None, "message": "",
+        "worst_case": None, "simulated": False,
+        "spectral_radius_max": over(max, "spectral_radius"),
+        "phase_margin_min_deg": over(min, "phase_margin_deg"),
+        "gain_margin_min_db": over(min, "gain_margin_db"),
+        "sensitivity_peak_max_db": over(max, "sensitivity_peak_db"),
+        "saturated_fraction_max": over(max, "saturated_fraction"),
+        "violations": violations, "cases": cases,
+    }  # fmt: skip
+    result.update(fields)
+    result["feasible"] = result["failed"] is None
+    return result
+
+
+def evaluate_trial(
+    cases: list[dict[str, Any]],
+    overrides: dict[str, Any],
+    urdfs: dict[str, str],
+    objective: Objective,
+    constraints: Constraints,
+    order: list[int] | None = None,
+) -> dict[str, Any]:
+    """Evaluate one trial on every case (on a worker): the linear constraints first, case by case
+    in ``order`` (default: the cases' own), stopping at the first case that violates one; then, if
+    every case holds them, the simulations. Returns plain data (see :func:`_outcome`): per case
+    the linear figures, the objective value and the saturated fraction; the objective over the
+    cases; ``violations`` (constraint -> value, > 0 violated; of the cases analysed); ``failed`` (the
+    first violated constraint, or ``diverged``, ``simulation_failed``, ``objective_undefined``,
+    ``analysis_failed``), its case and value.
+    """
+    t0 = time.perf_counter()
+    violations = dict.fromkeys(constraints.names, 0.0)
+    records: list[dict[str, Any]] = [{} for _ in cases]
+    failed: dict[str, Any] = {}
+
+    def done(**fields: Any) -> dict[str, Any]:
+        return _outcome(records, violations, wall_time_s=time.perf_counter() - t0, **fields)
+
+    try:
+        scenarios = [sc.resolve(case, overrides) for case in cases]
+        for i in range(len(cases)) if order is None else order:
+            records[i].update(linear_case(scenarios[i], stop_unstable=constraints.stable))
+            failed = _linear_failure(constraints, records, violations)
+            if failed:  # infeasible: the other cases are not analysed, nothing is simulated
+                return done(**failed)
+    except Exception as exc:  # a broken trial is a result of the tuning, not the end of it
+        violations[RUNS] = 1.0
+        return done(failed="analysis_failed", message=_error_text(exc))
+    values: list[float] = []
+    for i, (record, scenario) in enumerate(zip(records, scenarios, strict=True)):
+        row = run_case(scenario, urdfs[scenario["robot"]["urdf"]])
+        metrics = row.get("metrics", {})
+        record["status"] = row["status"]
+        record["objective"] = objective.of_case(metrics) if row["status"] == "ok" else None
+        fractions = [v for k, v in metrics.items() if k.startswith("saturated_fraction.")]
+        record["saturated_fraction"] = max(fractions) if fractions else None
+        if row["status"] != "ok" and not failed:
+            reason = "diverged" if row["status"] == "diverged" else "simulation_failed"
+            failed = {"failed": reason, "failed_case": i, "message": row["message"]}
+        elif record["objective"] is None and not failed:
+            failed = {"failed": "objective_undefined", "failed_case": i,
+                      "message": f"{objective.metric} is undefined (null)"}  # fmt: skip
+        if record["objective"] is not None:
+            values.append(record["objective"])
+    violations[RUNS] = 1.0 if failed else 0.0
+    fields: dict[str, Any] = {"simulated": True}
+    if not failed:
+        fields["objective"] = objective.combine(values)
+        fields["worst_case"] = int(np.argmax(values))
+    if "no_saturation" in violations:
+        worst = _extreme(max, [r["saturated_fraction"] for r in records]) or 0.0
+        violations["no_saturation"] = worst
+        if worst > 0 and not failed:
+            case = int(np.argmax([r["saturated_fraction"] or 0.0 for r in records]))
+            failed = {"failed": "no_saturation", "failed_case": case, "failed_value": worst}
+    return done(**fields, **failed)
+
+
+# ------------------------------------------------------------------------------------------ studies
+def _quiet_optuna() -> None:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    warnings.filterwarnings("ignore", message="Constraints have been set, but CmaEsSampler")
+
+
+def _sampler(spec: TuneSpec, variant: str, stored: int) -> optuna.samplers.BaseSampler:
+    """The variant's sampler; the seed moves on with the trials stored, so a resumed study does
+    not replay the random start-up points it already has."""
+    import optuna
+
+    seed = spec.seed + SEED_STRIDE * FEEDBACK_VARIANTS.index(variant) + stored
+    if spec.sampler == "cmaes":
+        try:
+            import cmaes  # noqa: F401 (optuna's CmaEsSampler needs it)
+        except ImportError:
+            raise InputError(
+                "tune spec tune.sampler: 'cmaes' is not allowed here; it needs the cmaes package "
+                "(pip install cmaes), or use 'tpe'"
+            ) from None
+        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=seed, multivariate=True)
+
+
+def open_studies(folder: str | os.PathLike[str], spec: TuneSpec | None = None) -> dict[str, optuna.Study]:
+    """The Optuna studies of a tune folder (``study.journal``), one per variant, by variant name.
+
+    With ``spec``, missing studies are created with the spec's sampler; without, the stored ones are
+    loaded for reading.
+    """
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    _quiet_optuna()
+    storage = JournalStorage(JournalFileBackend(str(Path(folder) / JOURNAL)))
+    if spec is None:
+        names = [s.study_name for s in storage.get_all_studies()]
+        return {n: optuna.load_study(study_name=n, storage=storage) for n in names}
+    studies = {}
+    for variant in spec.variants:
+        study = optuna.create_study(storage=storage, study_name=variant, direction="minimize",
+                                    load_if_exists=True)  # fmt: skip
+        stored = len(study.get_trials(deepcopy=False))
+        studies[variant] = optuna.load_study(study_name=variant, storage=storage,
+                                             sampler=_sampler(spec, variant, stored))  # fmt: skip
+    return studies
+
+
+def _recover(study: optuna.Study) -> int:
+    """Trials an interrupted run left running: marked failed, their parameters queued again."""
+    from optuna.trial import TrialState
+
+    stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    for trial in stale:
+        study._storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
+        study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
+    return len(stale)
+
+
+def _finished(study: optuna.Study) -> int:
+    from optuna.trial import TrialState
+
+    return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+
+def _tell(study: optuna.Study, trial: optuna.Trial, result: dict[str, Any]) -> None:
+    """Record a result: user attr ``result``, the constraints, and the value (the objective, or the
+    penalty of an infeasible trial)."""
+    trial.set_user_attr("result", result)
+    for name, value in result["violations"].items():
+        trial.set_constraint(name, value)
+    excess = sum(max(0.0, v) for v in result["violations"].values())
+    study.tell(trial, result["objective"] if result["feasible"] else PENALTY * (1.0 + excess))
+
+
+# ------------------------------------------------------------------------------------------ running
+class _Done:
+    """A finished task of :class:`_Inline`, shaped like the part of a Dask future the loop uses."""
+
+    def __init__(self, key: str, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+        self.key, self._error, self._value = key, None, None
+        try:
+            self._value = fn(*args)
+            self.status = "finished"
+        except Exception as exc:  # as Dask reports it
+            self._error, self.status = exc, "error"
+
+    def result(self) -> Any:
+        return self._value
+
+    def exception(self) -> BaseException | None:
+        return self._error
+
+
+class _Inline:
+    """Runs every task at once in this process (tests, debugging): the loop's view of a cluster."""
+
+    workers = 1
+
+    def __init__(self) -> None:
+        self._queue: deque[_Done] = deque()
+
+    def submit(self, fn: Callable[..., Any], *args: Any, key: str) -> _Done:
+        done = _Done(key, fn, args)
+        self._queue.append(done)
+        return done
+
+    def __iter__(self) -> Iterator[_Done]:
+        while self._queue:
+            yield self._queue.popleft()
+
+
+class _Cluster:
+    """Tasks on a Dask client, yielded as they complete."""
+
+    def __init__(self, client: Any) -> None:
+        from distributed import as_completed
+
+        self._client, self._pending = client, as_completed()
+        self.workers = len(client.scheduler_info().get("workers", {})) or 1
+
+    def submit(self, fn: Callable[..., Any], *args: Any, key: str) -> Any:
+        future = self._client.submit(fn, *args, key=key, pure=False)
+        self._pending.add(future)
+        return future
+
+    def __iter__(self) -> Iterator[Any]:
+        for future in self._pending:
+            if future.status == "cancelled":
+                raise ClusterLost(f"tune: the cluster dropped trial task {future.key} (scheduler lost?); "
+                                  "rerun to resume")  # fmt: skip
+            if future.status not in ("finished", "error"):  # lost with a worker: Dask computes it again
+                self._pending.add(future)
+                continue
+            yield future
+
+
+def _drive(
+    spec: TuneSpec, studies: dict[str, optuna.Study], runner: _Inline | _Cluster, progress: bool
+) -> tuple[int, float]:
+    """Ask, evaluate and tell until every variant has ``spec.trials`` finished trials, about two
+    trials in flight per worker; returns (trials evaluated, wall time in s)."""
+    from tqdm import tqdm
+
+    cases = [c.scenario for c in spec.cases]
+    urdfs = {p: read_urdf_text(p)[0] for p in {c["robot"]["urdf"] for c in cases}}
+    finished = {v: _finished(s) for v, s in studies.items()}
+    failures = [0] * len(cases)  # the cases that failed most often are analysed first
+    flying: dict[str, int] = dict.fromkeys(studies, 0)
+    tasks: dict[str, tuple[str, optuna.Trial]] = {}
+    capacity = IN_FLIGHT_PER_WORKER * runner.workers if isinstance(runner, _Cluster) else 1
+    total = len(studies) * spec.trials
+    t0, evaluated = time.perf_counter(), 0
+    start = sum(min(n, spec.trials) for n in finished.values())
+    bar = tqdm(total=total, initial=start, unit="trial", desc="tune", disable=not progress)
+
+    def top_up() -> None:
+        while len(tasks) < capacity:
+            open_ = [v for v in studies if finished[v] + flying[v] < spec.trials]
+            if not open_:
+                return
+            variant = min(open_, key=lambda v: finished[v] + flying[v])
+            trial = studies[variant].ask()
+            params = {p.key: p.suggest(trial) for p in spec.tuned(variant)}
+            key = f"ddrobot-tune-{variant}-{trial.number}-{os.urandom(4).hex()}"
+            tasks[key] = (variant, trial)
+            flying[variant] += 1
+            order = sorted(range(len(cases)), key=lambda i: -failures[i])
+            runner.submit(evaluate_trial, cases, {FEEDBACK_KEY: variant, **params}, urdfs, spec.objective,
+                          spec.constraints, order, key=key)  # fmt: skip
+
+    with bar:
+        top_up()
+        for task in runner:
+            variant, trial = tasks.pop(task.key)
+            flying[variant] -= 1
+            if task.status == "finished":
+                result = task.result()
+            else:  # e.g. KilledWorker: the trial crashed its worker every time it ran
+                violations = dict.fromkeys(spec.constraints.names, 0.0) | {RUNS: 1.0}
+                result = _outcome([], violations, failed="simulation_failed",
+                                  message=_error_text(task.exception()), wall_time_s=0.0)  # fmt: skip
+            _tell(studies[variant], trial, result)
+            if result["failed_case"] is not None:
+                failures[result["failed_case"]] += 1
+            finished[variant] += 1
+            evaluated += 1
+            bar.set_postfix_str(variant, refresh=False)
+            bar.update(1)
+            top_up()
+    return evaluated, time.perf_counter() - t0
+
+
+@dataclass(frozen=True)
+class TuneRun:
+    """A tuning run: the summary (tuning.json), trials evaluated now, their wall time (s), the folder."""
+
+    summary: dict[str, Any]
+    evaluated: int
+    elapsed_s: float
+    out: Path
+
+    def report(self) -> str:
+        """The lines the CLI prints at the end."""
+        from ddrobot.html_page import fmt
+
+        objective = self.summary["objective"]
+        head = f"{objective['aggregate']} {objective['metric']}"
+        lines = [f"{'variant':<17} {head:<30} min PM [deg]  max Ms [dB]  feasible/trials"]
+        for name, v in self.summary["variants"].items():
+            pm, ms = fmt(v["phase_margin_min_deg"]), fmt(v["sensitivity_peak_max_db"])
+            value = fmt(v["objective"], digits=4)
+            lines.append(f"{name:<17} {value:<30} {pm:<13} {ms:<12} {v['feasible']}/{v['trials']}")
+        ratio = self.summary.get("model_correction_vs_best_other")
+        if ratio is not None:
+            lines.append(f"model-correction / best other ({ratio['best_other']}): {ratio['ratio']:.3g}")
+        rate = (
+            f" in {self.elapsed_s:.1f} s ({self.evaluated / self.elapsed_s:.3g} trials/s)"
+            if self.evaluated
+            else ""
+        )
+        lines.append(f"{self.evaluated} trials evaluated{rate}")
+        lines.append(f"summary  {self.out / SUMMARY}")
+        return "\n".join(lines)
+
+
+def _check_same_spec(folder: Path, spec: TuneSpec, force: bool) -> None:
+    """InputError if ``folder`` holds another spec's studies (unless ``force``, which clears them)."""
+    stored = folder / SPEC
+    journal = folder / JOURNAL
+    if force or not stored.is_file():
+        if force:
+            journal.unlink(missing_ok=True)
+        return
+    old, new = _identity(sc.read_toml(stored, "tune spec")), _identity(spec.to_data())
+    if old != new:
+        section = next((k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)), "?")
+        raise InputError(
+            f"--out: {str(folder)!r} is not allowed; it holds a tuning of another spec ({section} differs "
+            "from its spec.toml); use --force to start over, or another folder"
+        )
+
+
+def execute(
+    spec: str | os.PathLike[str] | dict[str, Any] | TuneSpec,
+    out: str | os.PathLike[str],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    trials: int | None = None,
+    force: bool = False,
+    progress: bool = True,
+    in_process: bool = False,
+) -> TuneRun:
+    """Tune (resuming in ``out``), then write the outputs; the summary and counts as a TuneRun.
+
+    Parameters
+    ----------
+    spec : path, dict or TuneSpec
+        The tune spec (module docstring).
+    out : path
+        Output folder (module docstring).
+    workers : int, optional
+        Worker processes of the embedded Dask LocalCluster; default: the number of cores.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:port``) to use instead.
+    trials : int, optional
+        Finished trials per variant, instead of the spec's.
+    force : bool
+        Start over in a folder that holds an earlier tuning.
+    progress : bool
+        Progress bar on stderr.
+    in_process : bool
+        Evaluate the trials one by one in this process, without Dask (tests, debugging).
+
+    Notes
+    -----
+    The embedded cluster spawns processes: a script calling this needs the usual
+    ``if __name__ == "__main__":`` guard. After an interrupt (KeyboardInterrupt) the finished trials
+    are in the journal and the outputs are written for them (``tuning.json`` says
+    ``"complete": false``, and there is no ``summary.html``) before the interrupt goes on.
+    """
+    from ddrobot.fast_loop import compile_kernels
+    from ddrobot.tune_report import write_outputs
+
+    if workers is not None and scheduler is not None:
+        raise InputError("--workers: not allowed with --scheduler (the cluster has its own workers)")
+    check_workers(workers)
+    if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or trials < 1):
+        raise InputError(f"--trials: {trials!r} is not allowed; a whole number ≥ 1")
+    tune = load_spec(spec)
+    if trials is not None:
+        tune = replace(tune, trials=trials)
+    folder = Path(out)
+    check_folder(folder)
+    _check_same_spec(folder, tune, force)
+    compile_kernels()  # numba's cache filled once here, not in every new worker
+    first = tune.cases[0].scenario
+    nominal = run_case(
+        sc.resolve(first, {FEEDBACK_KEY: tune.variants[0]}), read_urdf_text(first["robot"]["urdf"])[0]
+    )
+    if "metrics" in nominal:
+        tune.objective.check(nominal["metrics"])
+    with writing(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(folder / SPEC, tune.to_toml())
+        studies = open_studies(folder, tune)
+        for study in studies.values():
+            _recover(study)
+    todo = any(_finished(s) < tune.trials for s in studies.values())
+    evaluated, elapsed = 0, 0.0
+    if todo:
+        (folder / SUMMARY).unlink(missing_ok=True)  # an interrupted run must not look complete
+        try:
+            if in_process:
+                evaluated, elapsed = _drive(tune, studies, _Inline(), progress)
+            else:
+                with _client(workers, scheduler) as client:
+                    evaluated, elapsed = _drive(tune, studies, _Cluster(client), progress)
+        except BaseException:
+            try:
+                with writing(folder):
+                    write_outputs(folder, tune, studies, complete=False)
+            except Exception:  # the interrupt (or the error) is what the user must see
+                pass
+            raise
+    with writing(folder):
+        summary = write_outputs(folder, tune, studies, complete=True)
+    return TuneRun(summary, evaluated, elapsed, folder)
+
+
+# ------------------------------------------------------------------------------------------ reading
+def read_tuning(folder: str | os.PathLike[str] = SHIPPED_RESULT) -> dict[str, Any]:
+    """A tuning result (``tuning.json``; default: the shipped one of experiments/robust_tuning.toml).
+
+    Per variant (``["variants"][name]``): ``params`` (the best feasible parameters, scenario key ->
+    value), ``objective`` (its worst-case or mean metric over the cases), ``phase_margin_min_deg``,
+    ``gain_margin_min_db``, ``sensitivity_peak_max_db``, ``spectral_radius_max`` (over the cases
+    and motors), ``trials``, ``feasible``, ``scenario`` (the best/ file, relative to the folder);
+    all None where no trial was feasible. Also ``objective``, ``constraints``, ``cases``,
+    ``model_correction_vs_best_other`` and ``complete``.
+    """
+    path = Path(folder) / "tuning.json"
+    if not path.is_file():
+        raise InputError(f"tuning: {str(folder)!r} is not a tuning folder (no tuning.json)")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"tuning: {str(path)!r} is not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        raise InputError(f"tuning: {str(path)!r} is not allowed; its schema must be {SCHEMA!r}")
+    return data
+
+
+def tuned_scenario(variant: str, folder: str | os.PathLike[str] = SHIPPED_RESULT) -> dict[str, Any]:
+    """The resolved scenario of ``variant``'s best parameters in a tuning folder (``best/<variant>.toml``)."""
+    entry = read_tuning(folder)["variants"].get(variant)
+    if entry is None or entry.get("scenario") is None:
+        raise InputError(f"tuning: {variant!r} is not allowed; no feasible tuning of it in {str(folder)!r}")
+    return sc.load(Path(folder) / entry["scenario"])

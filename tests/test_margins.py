@@ -54,11 +54,13 @@ def test_margins_of_a_delayed_integrator_match_closed_forms(k: float, d: int) ->
     assert got["sensitivity_peak_db"] == pytest.approx(20 * np.log10(s.max()), abs=1e-9)
 
 
-@pytest.mark.parametrize("feedback", ["model-correction", "conventional"])
-def test_broken_loop_closed_by_python_control_has_the_loop_poles(feedback: str) -> None:
+@pytest.mark.parametrize(
+    "feedback,flexible", [("model-correction", True), ("conventional", True), ("model-correction", False)]
+)
+def test_broken_loop_closed_by_python_control_has_the_loop_poles(feedback: str, flexible: bool) -> None:
     import control
 
-    scenario = sc.resolve(sc.load(), {"controller.feedback": feedback})
+    scenario = sc.resolve(sc.load(), {"controller.feedback": feedback, "plant.flex.enabled": flexible})
     a, b, c, dt = linear_loop(scenario)
     expected = np.sort_complex(closed_loop_poles(scenario))
     for motor in (0, 1):
@@ -84,6 +86,21 @@ def test_delay_margin_predicts_where_the_delayed_loop_goes_unstable() -> None:
     )  # fmt: skip
     # both motors are delayed at once in the loop, one at a time in the margin: onset a bit earlier
     assert 0.85 * predicted <= onset <= 1.05 * predicted, (onset, predicted)
+    # and the nonlinear simulation (small load step at rest, Coulomb friction and ripple off) decays
+    # below the onset and grows above it
+    from ddrobot.simulation import simulate
+
+    rest = {"trajectory.r_start": 0.45, "trajectory.r_end": 0.45, "trajectory.duration_s": 0.01,
+            "trajectory.settle_s": 1.5, "plant.friction.coulomb": 0.0, "plant.ripple.amplitude": 0.0,
+            "sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0,
+            "plant.disturbance.load_torque": [0.01, 0.0]}  # fmt: skip
+    growth = {}
+    for d in (onset - 3, onset + 3):
+        run = simulate(sc.resolve(scenario, {**rest, "controller.delay_samples": d})).timeseries
+        twist = np.abs(run["twist.m1"].to_numpy() - run["twist.m1"].iloc[-1000:].mean())
+        early, late = twist[1000:1500].max(), twist[-500:].max()  # 0.5-0.75 s against the last 0.25 s
+        growth[d] = late / early
+    assert growth[onset - 3] < 0.5 and growth[onset + 3] > 2, growth
 
 
 def test_static_compliance_without_the_disturbance_observer_is_the_inverse_stiffness() -> None:

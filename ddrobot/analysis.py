@@ -248,6 +248,10 @@ def loop_margins(response: np.ndarray, freqs_hz: np.ndarray, dt: float) -> dict[
     }
 
 
+def _num(value: float | None, spec: str) -> str:
+    return "none" if value is None else format(value, spec)
+
+
 def _save(fig: Any, path: Path) -> None:
     """Grid every axis, lay out and write the figure atomically as PNG, then free it."""
     import matplotlib.pyplot as plt
@@ -259,8 +263,15 @@ def _save(fig: Any, path: Path) -> None:
     plt.close(fig)
 
 
-def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, folder: Path) -> None:
-    """loop.png (Bode of L at motor 1, gain crossovers marked) and sensitivity.png (|S|, |T|)."""
+def loop_figures(
+    responses: dict[str, list[np.ndarray]],
+    freqs_hz: np.ndarray,
+    folder: Path,
+    margins: dict[str, dict[str, list[Any]]] | None = None,
+) -> None:
+    """loop.png (Bode of L at motor 1, gain crossovers marked; with ``margins`` from
+    :func:`loop_margins` per variant, the phase and gain margins in the legend) and sensitivity.png
+    (|S|, |T|)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -268,7 +279,11 @@ def loop_figures(responses: dict[str, list[np.ndarray]], freqs_hz: np.ndarray, f
 
     fig, (mag, phase) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for name, (h, _) in responses.items():
-        line = mag.semilogx(freqs_hz, 20 * np.log10(np.abs(h)), label=name)[0]
+        label = name
+        if margins is not None:
+            m = margins[name]
+            label += f" (PM {_num(m['phase_deg'][0], '.0f')}°, GM {_num(m['gain_db'][0], '.1f')} dB)"
+        line = mag.semilogx(freqs_hz, 20 * np.log10(np.abs(h)), label=label)[0]
         deg = np.degrees(np.unwrap(np.angle(h)))
         crossing = np.nonzero(np.diff(np.sign(np.abs(h) - 1)))[0]
         if len(crossing):  # the phase at the first gain crossover in (-360, 0]: margins read off -180
@@ -630,7 +645,7 @@ def loop_analysis(
         poles[fb] = scipy.linalg.eigvals(system.closed)
         responses[fb], loops[fb] = _margins(system, freqs)
     _pole_figure(poles, folder / "poles.png")
-    loop_figures(responses, freqs, folder)
+    loop_figures(responses, freqs, folder, loops)
     compliance_figure(compliances, freqs, folder / "compliance.png")
     step_figure(radial_steps, load_curves, folder / "steps.png")
     return {

@@ -24,3 +24,19 @@ def test_module_lists_existing_public_names_in_all(name):
     for public in names:
         assert not public.startswith("_"), public
         assert hasattr(module, public), f"{name}.__all__ lists {public!r}, which it does not define"
+
+
+def test_every_module_imports_alone() -> None:
+    """No import cycle: each module imports first, in a fresh set of project modules."""
+    import subprocess
+    import sys
+
+    script = (
+        "import importlib, sys\n"
+        f"for name in {MODULES + ['ddrobot.sweep_report']!r}:\n"
+        "    for loaded in [m for m in sys.modules if m.split('.')[0] in ('ddrobot', 'controllers')]:\n"
+        "        del sys.modules[loaded]\n"
+        "    importlib.import_module(name)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -229,9 +229,21 @@ def _x(values: Any) -> str:
     return ", ".join("—" if v is None else f"{v:.2g}×" if v < 10 else f"{v:.0f}×" for v in _as_list(values))
 
 
-def headline(claims: dict[str, Any], fair: dict[str, Any] | None = None) -> list[str]:
+def _quantity(metric: str, value: float) -> str:
+    """A metric's value in the unit its name ends with (m as mm, s as ms)."""
+    if metric.endswith("_m"):
+        return f"{1e3 * value:.3g} mm"
+    if metric.endswith("_s"):
+        return f"{1e3 * value:.3g} ms"
+    return f"{value:.3g}"
+
+
+def headline(
+    claims: dict[str, Any], fair: dict[str, Any] | None = None, robust: dict[str, Any] | None = None
+) -> list[str]:
     """The report's opening sentences (plain text): where the tracking claim holds, and whether
-    the shared-gain baseline is stable, with the best-vs-best ratio beside the protocol's."""
+    the shared-gain baseline is stable, with the best-vs-best ratio beside the protocol's and, with
+    ``robust`` (:func:`ddrobot.reproduce.robust_tuning_summary`), the robustly tuned comparison."""
     places = [(p, claims[k]) for p, k in PLACE_KEYS.items() if k in claims]
     holds = [p for p, c in places if c["holds"] and c["peak_holds"]]
     fails = [p for p, c in places if p not in holds]
@@ -285,4 +297,14 @@ def headline(claims: dict[str, Any], fair: dict[str, Any] | None = None) -> list
                         f", and {_x(conv['wafer_ratio_best_for_wafer'])} with each loop tuned for the wafer"
                     )
             lines.append(text + ".")
+    if robust is not None and robust.get("ratio") is not None:
+        mc, other = robust["variants"]["model-correction"], robust["variants"][robust["best_other"]]
+        which = "worst-case" if robust["aggregate"] == "worst" else robust["aggregate"]
+        lines.append(
+            f"Each loop robustly tuned for {robust['cases']} plant cases ({robust['case_spans']}) with "
+            f"{robust['constraint_text']} in every case, the {which} {robust['metric']} is "
+            f"{_quantity(robust['metric'], mc['objective'])} with model correction against "
+            f"{_quantity(robust['metric'], other['objective'])} with the best other loop "
+            f"({robust['best_other']}): {robust['best_other']} / model correction = {robust['ratio']:.2g}×."
+        )
     return lines

@@ -23,6 +23,7 @@ from ddrobot.results import read_scenario
 
 __all__ = ["render", "write_report"]
 
+
 def _verdict(holds: bool) -> str:
     return '<span class="ok">holds</span>' if holds else '<span class="fail">fails</span>'
 
@@ -225,8 +226,58 @@ def _servo_section(servo: dict[str, Any] | None, fig: dict[str, str], folder: Pa
         "response); Ms and Mt: the peaks of S = 1/(1 + L) and T = L/(1 + L); compliance: link-side load "
         "torque to the wafer; steps: the linearized closed loop, no feedforward (the tests hold it to a "
         "small simulated step within 0.2 % of the step). <code>ddrobot analyze</code> adds the tuning "
-        "guidance for a scenario.</p>"
-        + table(head, rows) + images
+        "guidance for a scenario.</p>" + table(head, rows) + images
+    )
+
+
+def _robust_section(
+    robust: dict[str, Any] | None, fair: dict[str, Any] | None, variants: dict[str, Any]
+) -> str:
+    """The robustly tuned loops (a shipped ``ddrobot tune`` result) beside the shared-gain protocol
+    and the nominal best-vs-best comparison."""
+    if robust is None:
+        return "<p>No tuning result (run <code>ddrobot tune experiments/robust_tuning.toml</code>).</p>"
+    metric, which = html.escape(robust["metric"]), "worst case" if robust["aggregate"] == "worst" else "mean"
+    scale = 1e3 if robust["metric"].endswith(("_m", "_s")) else 1.0
+    unit = " [mm]" if robust["metric"].endswith("_m") else " [ms]" if robust["metric"].endswith("_s") else ""
+    mc = robust["variants"].get("model-correction", {}).get("objective")
+    rows = []
+    for name, v in robust["variants"].items():
+        params = ", ".join(f"{html.escape(k.removeprefix('controller.'))} = {val:.3g}"
+                           for k, val in (v["params"] or {}).items())  # fmt: skip
+        ratio = (
+            "—"
+            if name == "model-correction" or not mc or v["objective"] is None
+            else fmt(v["objective"] / mc)
+        )
+        rows.append([html.escape(name), fmt(v["objective"], scale), ratio, fmt(v["phase_margin_min_deg"]),
+                     fmt(v["sensitivity_peak_max_db"]), f"{v['feasible']} / {v['trials']}",
+                     params or "none feasible"])  # fmt: skip
+    head = ["loop", f"{which} {metric}{unit}", "ratio to model correction", "min phase margin [deg]",
+            "max Ms [dB]", "feasible / trials", "tuned parameters"]  # fmt: skip
+    table_html = table(head, rows, left=(0, 6))
+    shared = (
+        variants["conventional"].get("wafer_error_rms_m"),
+        variants["model-correction"].get("wafer_error_rms_m"),
+    )
+    compare = [["shared gains (the paper's protocol), nominal plant", "wafer RMS error",
+                fmt(shared[0] / shared[1]) if all(shared) else "—"]]  # fmt: skip
+    if fair is not None and fair.get("conventional", {}).get("wafer_ratio_best_for_wafer") is not None:
+        compare.append(["each loop at its best grid point, nominal plant", "wafer RMS error",
+                        fmt(fair["conventional"]["wafer_ratio_best_for_wafer"])])  # fmt: skip
+    robust_conv = robust["variants"].get("conventional", {}).get("objective")
+    compare.append([f"each loop robustly tuned, {robust['cases']} plant cases", f"{which} {metric}",
+                    fmt(robust_conv / mc) if robust_conv and mc else "—"])  # fmt: skip
+    return (
+        f"<p>Each loop tuned by <code>ddrobot tune</code> (Optuna, {robust['trials_per_variant']} trials per "
+        f"loop) for the {which} {metric} over {robust['cases']} plant cases "
+        f"({html.escape(robust['case_spans'])}), "
+        f"with {html.escape(robust['constraint_text'])} in every case; read from the shipped result "
+        f"<code>{html.escape(Path(robust['source']).name)}</code>, not tuned by this run. Ratios: a loop's "
+        "objective over model correction's (above 1: model correction is better).</p>"
+        + table_html
+        + "<p>Conventional / model correction, three ways:</p>"
+        + table(["comparison", "measure", "conventional / model correction"], compare, left=(0, 1))
     )
 
 
@@ -550,7 +601,7 @@ def render(folder: Path) -> str:
     parts = [
         "<h1>Model correction control of a direct-drive wafer handler</h1>",
         '<div class="headline">'
-        + "".join(f"<p>{html.escape(s)}</p>" for s in headline(claims, fair))
+        + "".join(f"<p>{html.escape(s)}</p>" for s in headline(claims, fair, metrics.get("robust_tuning")))
         + "</div>",
         f"<p>Scenario <code>{html.escape(metrics['scenario'])}</code>: {_move_text(scenario)}; "
         f"{metrics['runs']} simulations in {metrics['wall_time_s']:.0f} s. Protocol of this reproduction: "
@@ -613,6 +664,8 @@ def render(folder: Path) -> str:
         _robustness_table(metrics["robustness"]) if metrics["robustness"] else "<p>Not run (quick mode).</p>",
         "<h2>Fair comparison: each loop at its own best stable tuning</h2>",
         _fair_section(fair),
+        "<h2>Robustly tuned: each loop at its best tuning over a range of plants</h2>",
+        _robust_section(metrics.get("robust_tuning"), fair, variants),
         "<h2>Scenario</h2>",
         _scenario_table(scenario, comments),
     ]

@@ -33,7 +33,15 @@ from ddrobot.report import write_report
 from ddrobot.results import read_timeseries, write_json
 from ddrobot.runner import Job, run_jobs
 
-__all__ = ["THRESHOLDS", "VARIANTS", "evaluate_claims", "fair_comparison", "reproduce", "robustness_jobs"]
+__all__ = [
+    "THRESHOLDS",
+    "VARIANTS",
+    "evaluate_claims",
+    "fair_comparison",
+    "reproduce",
+    "robust_tuning_summary",
+    "robustness_jobs",
+]
 
 VARIANTS = ("model-correction", "conventional", "observer", "raw", "notch")
 ROBUST_PAYLOADS = (0.0, 0.058, 0.5)  # kg, unknown to the controller
@@ -287,6 +295,54 @@ def load_disturbance(folder: Path, results: dict[str, dict[str, Any]]) -> dict[s
     }
 
 
+def robust_tuning_summary(folder: str | Path | None = None) -> dict[str, Any] | None:
+    """The robustly tuned comparison read from a ``ddrobot tune`` result (default: the shipped
+    tuning of experiments/robust_tuning.toml), or None if there is none.
+
+    ``variants``: per feedback variant its tuned worst-case (or mean) ``objective``, the smallest
+    phase margin (deg) and largest Ms (dB) over the cases, ``feasible`` / ``trials`` and ``params``;
+    ``best_other``: the variant other than model correction with the best objective; ``ratio``: its
+    objective over model correction's (> 1: model correction is better).
+    """
+    from ddrobot.errors import InputError
+    from ddrobot.tune import SHIPPED_RESULT, read_tuning
+
+    source = Path(folder) if folder is not None else SHIPPED_RESULT
+    try:
+        data = read_tuning(source)
+    except InputError:
+        return None
+    keys = ("objective", "phase_margin_min_deg", "gain_margin_min_db", "sensitivity_peak_max_db", "feasible",
+            "trials", "params", "scenario")  # fmt: skip
+    variants = {name: {k: entry.get(k) for k in keys} for name, entry in data["variants"].items()}
+    others = {n: v["objective"] for n, v in variants.items() if n != "model-correction" and v["objective"]}
+    mc = variants.get("model-correction", {}).get("objective")
+    best_other = min(others, key=others.get) if others else None
+    limits = data["constraints"]
+    text = [f"phase margin ≥ {limits['phase_margin_deg']:g}°" if "phase_margin_deg" in limits else "",
+            f"Ms ≤ {limits['sensitivity_peak_db']:g} dB" if "sensitivity_peak_db" in limits else "",
+            "no saturation" if limits.get("no_saturation") else ""]  # fmt: skip
+    cases = data["cases"]
+    spans = ", ".join(
+        f"{key} {min(c[key] for c in cases):g}–{max(c[key] for c in cases):g}" for key in cases[0]
+    )
+    return {
+        "source": str(source),
+        "description": data.get("description", ""),
+        "case_spans": spans,
+        "metric": data["objective"]["metric"],
+        "aggregate": data["objective"]["aggregate"],
+        "cases": len(cases),
+        "constraint_text": ", ".join(t for t in text if t) or "no constraints",
+        "constraints": limits,
+        "trials_per_variant": data.get("trials_per_variant"),
+        "complete": data.get("complete"),
+        "variants": variants,
+        "best_other": best_other,
+        "ratio": None if best_other is None or not mc else others[best_other] / mc,
+    }
+
+
 def _linear(scenario: dict[str, Any]) -> dict[str, Any]:
     return pole_summary(closed_loop_poles(scenario), 1.0 / scenario["controller"]["rate_hz"])
 
@@ -331,6 +387,7 @@ def reproduce(
         fair_result = fair_comparison(
             grid_runs, variants["model-correction"], linear, variants["conventional"]
         )
+    robust = robust_tuning_summary()
     cutoff = base["controller"]["filter"]["cutoff_hz"]
     freqs = np.logspace(-0.5, np.log10(0.45 * base["controller"]["rate_hz"]), 300)
     response = estimator_response(base, freqs)
@@ -344,9 +401,10 @@ def reproduce(
         "scenario": str(sc.PAPER_SCENARIO),
         "variants": variants,
         "claims": claims,
-        "headline": headline(claims, fair_result),
+        "headline": headline(claims, fair_result, robust),
         "robustness": rows,
         "fair_comparison": fair_result,
+        "robust_tuning": robust,  # read from the shipped `ddrobot tune` result, not tuned here
         "loop_stability": loops,
         "servo_analysis": {k: v for k, v in servo.items() if k != "loop"},  # as analysis.json has them
         "load_disturbance": load_result,

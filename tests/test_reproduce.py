@@ -108,12 +108,51 @@ def test_synthetic_velocity_beats_filtered_and_observed(paper: Path) -> None:
 def test_outputs_exist(paper: Path) -> None:
     for name in ("fig4_velocity_motor1.png", "fig5_velocity_motor2.png", "fig6_tracking_motor1.png",
                  "fig7_tracking_motor2.png", "fig6_7_tracking_wafer.png", "wafer_error.png",
-                 "load_disturbance.png", "estimators.png", "report.html", "playback.html"):  # fmt: skip
+                 "load_disturbance.png", "estimators.png", "report.html", "playback.html", "loop.png",
+                 "sensitivity.png", "compliance.png", "steps.png", "poles.png"):  # fmt: skip
         assert (paper / name).stat().st_size > 1000, name
     for variant in VARIANTS:
         assert is_result(paper / variant)
     assert set(_metrics(paper)["variants"]) == set(VARIANTS)
     assert 'href="playback.html"' in (paper / "report.html").read_text()
+    servo = _metrics(paper)["servo_analysis"]
+    assert servo["margins"]["model-correction"]["phase_deg"][0] > 30
+    assert "Margins, sensitivity, compliance and step responses" in (paper / "report.html").read_text()
+
+
+def _tuning(folder: Path, objectives: dict[str, float | None]) -> Path:
+    """A hand-written tuning.json: each variant's objective, the rest fixed."""
+    folder.mkdir(parents=True)
+    variants = {
+        name: {"objective": value, "phase_margin_min_deg": 35.0, "gain_margin_min_db": 8.0,
+               "sensitivity_peak_max_db": 5.0, "feasible": 10 if value else 0, "trials": 20,
+               "params": {"controller.pd.bandwidth_hz": 7.0} if value else None,
+               "scenario": f"best/{name}.toml" if value else None}
+        for name, value in objectives.items()
+    }  # fmt: skip
+    data = {"schema": "ddrobot.tune/1", "complete": True, "description": "test",
+            "objective": {"metric": "wafer_error_rms_m", "aggregate": "worst"},
+            "constraints": {"stable": True, "phase_margin_deg": 30.0, "no_saturation": True},
+            "trials_per_variant": 20, "variants": variants,
+            "cases": [{"plant.payload.mass": m, "plant.flex.frequency_hz": f}
+                      for m in (0.0, 1.0) for f in (15, 35)]}  # fmt: skip
+    (folder / "tuning.json").write_text(json.dumps(data))
+    return folder
+
+
+def test_robust_tuning_row_reads_a_tuning_result(tmp_path: Path) -> None:
+    from ddrobot.claims import headline
+    from ddrobot.reproduce import robust_tuning_summary
+
+    objectives = {"raw": None, "conventional": 3e-4, "notch": 2e-4, "model-correction": 1e-4}
+    folder = _tuning(tmp_path / "t", objectives)
+    robust = robust_tuning_summary(folder)
+    assert robust["best_other"] == "notch" and robust["ratio"] == pytest.approx(2.0)
+    assert robust["cases"] == 4 and "plant.payload.mass 0–1" in robust["case_spans"]
+    assert robust["constraint_text"] == "phase margin ≥ 30°, no saturation"
+    line = headline({}, None, robust)[-1]
+    assert "0.1 mm with model correction against 0.2 mm" in line and "notch / model correction = 2×" in line
+    assert robust_tuning_summary(tmp_path / "missing") is None
 
 
 def test_report_claims_are_computed_from_metrics_json(paper: Path, tmp_path: Path) -> None:

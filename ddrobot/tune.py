@@ -126,6 +126,7 @@ CONSTRAINT_NAMES = ("stable", "phase_margin_deg", "gain_margin_db", "sensitivity
 LINEAR_CONSTRAINTS = CONSTRAINT_NAMES[:4]
 RUNS = "runs"
 FEEDBACK_KEY = "controller.feedback"
+UNSTABLE, MARGIN_CAP = 10.0, 9.0  # normalized violations (see _limit)
 PENALTY = 1e9  # the value told to Optuna for an infeasible trial: PENALTY × (1 + Σ violations)
 LOOP_FREQUENCIES = 600  # log-spaced, from LOW_HZ to NYQUIST_FRACTION × the servo rate
 LOW_HZ, NYQUIST_FRACTION = 0.1, 0.4999
@@ -213,7 +214,12 @@ class Constraints:
 
 
 def _limit(constraints: Constraints, name: str, cases: list[dict[str, Any]]) -> tuple[float, int | None]:
-    """(violation, worst case) of a linear constraint over the cases' analyses: > 0 is violated."""
+    """(violation, worst case) of a linear constraint over the cases analysed: > 0 is violated.
+
+    Violations are normalized so that Optuna's sum of them ranks infeasible trials sensibly: a
+    margin or Ms missed by its bound's own size counts 1 (at most :data:`MARGIN_CAP`), an unstable
+    loop :data:`UNSTABLE` plus 10 × (spectral radius − 1), worse than any missed margin.
+    """
     key, sign, bound = {
         "stable": ("spectral_radius", 1.0, 1.0),
         "phase_margin_deg": ("phase_margin_deg", -1.0, constraints.phase_margin_deg),
@@ -224,7 +230,10 @@ def _limit(constraints: Constraints, name: str, cases: list[dict[str, Any]]) -> 
     if not values:
         return -1.0, None  # no crossover in any case: nothing to violate
     worst, case = max(values)
-    return float(worst - sign * bound), case
+    excess = float(worst - sign * bound)
+    if name == "stable":
+        return (UNSTABLE + 10.0 * excess if excess >= 0 else excess), case
+    return min(MARGIN_CAP, excess / max(abs(bound), 1.0)), case
 
 
 @dataclass(frozen=True)
@@ -500,7 +509,10 @@ def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> 
         sample=sample, objective=Objective(metric, aggregate), constraints=Constraints(**limits),
         trials=trials, sampler=sampler, seed=seed, description=description,
     )  # fmt: skip
-    spec.cases  # noqa: B018 (every case resolved and checked now, before anything runs)
+    try:
+        spec.cases  # noqa: B018 (every case resolved and checked now, before anything runs)
+    except InputError as exc:
+        raise InputError(f"tune spec cases: {exc}") from None
     return spec
 
 
@@ -884,6 +896,8 @@ def _check_same_spec(folder: Path, spec: TuneSpec, force: bool) -> None:
     if force or not stored.is_file():
         if force:
             journal.unlink(missing_ok=True)
+            for old_best in (folder / "best").glob("*.toml"):  # variants the new spec may not have
+                old_best.unlink()
         return
     old, new = _identity(sc.read_toml(stored, "tune spec")), _identity(spec.to_data())
     if old != new:

@@ -312,6 +312,12 @@ def _cmd_play(args: argparse.Namespace) -> int:
         close_viewer(viewer)
 
 
+def _cluster_options(parser: argparse.ArgumentParser) -> None:
+    """The Dask options of ``sweep`` and ``tune``: an embedded cluster or a running scheduler."""
+    parser.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: cores)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, tcp://host:port")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand (each handler imports its module when it runs)."""
     parser = _Parser(prog="ddrobot", description=__doc__)
@@ -401,8 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = sub.add_parser("sweep", help="run a parameter sweep on Dask (resumable)")
     sweep.add_argument("spec", help="sweep spec TOML (see experiments/*_sweep.toml)")
     sweep.add_argument("--out", required=True, help="output folder: spec.toml, results/, summary.html")
-    sweep.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: cores)")
-    sweep.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, tcp://host:port")
+    _cluster_options(sweep)
     sweep.add_argument("--force", action="store_true", help="rerun cases that already finished")
     sweep.set_defaults(func=_cmd_sweep)
 
@@ -417,8 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     tune = sub.add_parser("tune", help="robust tuning of every feedback variant on Dask (resumable)")
     tune.add_argument("spec", help="tune spec TOML (see experiments/robust_tuning.toml, docs/tuning.md)")
     tune.add_argument("--out", required=True, help="output folder: journal, tuning.json, best/, summary.html")
-    tune.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: cores)")
-    tune.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler, tcp://host:port")
+    _cluster_options(tune)
     tune.add_argument("--trials", type=int, metavar="N", help="finished trials per variant (default: spec's)")
     tune.add_argument("--force", action="store_true", help="start over in a folder tuned with another spec")
     tune.set_defaults(func=_cmd_tune)

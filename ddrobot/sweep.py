@@ -68,8 +68,10 @@ __all__ = [
     "Case",
     "SweepRun",
     "SweepSpec",
+    "base_scenario",
     "batches",
     "check_workers",
+    "dask_client",
     "execute",
     "flatten_metrics",
     "load_results",
@@ -203,14 +205,16 @@ def _values(field: str, values: Any) -> list[Any]:
     return values
 
 
-def _base(base: Any, base_dir: Path) -> dict[str, Any]:
+def base_scenario(base: Any, base_dir: Path, field: str = "sweep spec base") -> dict[str, Any]:
+    """A spec's base scenario: None (the paper's), a scenario file name (relative to ``base_dir``) or
+    a table; InputError naming ``field`` otherwise."""
     if base is None:
         return sc.load()
     if isinstance(base, str):
         return sc.load(base_dir / base)
     if isinstance(base, dict):
         return sc.resolve(base, base_dir=base_dir)
-    raise InputError(f"sweep spec base: {base!r} is not allowed; a scenario file name or a table")
+    raise InputError(f"{field}: {base!r} is not allowed; a scenario file name or a table")
 
 
 def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> SweepSpec:
@@ -253,7 +257,7 @@ def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> 
     if not isinstance(description, str):
         raise InputError(f"sweep spec description: {description!r} is not allowed; it must be a string")
     return SweepSpec(
-        base=_base(data.get("base"), Path(base_dir)),
+        base=base_scenario(data.get("base"), Path(base_dir)),
         fixed=dict(fixed),
         axes=tuple(axes),
         repeats=repeats,
@@ -411,7 +415,7 @@ class SweepRun:
 
 
 @contextmanager
-def _client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
+def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
     """A Dask client: of a running scheduler, or of an embedded LocalCluster of worker processes."""
     from distributed import Client, LocalCluster
 
@@ -538,7 +542,7 @@ def execute(
             from ddrobot.fast_loop import compile_kernels
 
             compile_kernels()  # fill numba's cache once here, not in every new worker
-        with _client(workers, scheduler) as client:
+        with dask_client(workers, scheduler) as client:
             for case in todo:  # old rows (failed, or forced) go once the cluster is reachable
                 if case.case_id in files:
                     files[case.case_id].unlink()

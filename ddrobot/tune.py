@@ -15,7 +15,7 @@ Tune spec (TOML)
                                               # [tune.base] table; default: the paper's
     variants = ["conventional", "model-correction"]   # default: all five
     trials = 100                              # finished trials per variant (--trials overrides)
-    sampler = "tpe"                           # "tpe" (default) or "cmaes" (needs the cmaes package)
+    sampler = "tpe"                           # "tpe" (default) or "cmaes" (CMA-ES; ≥ 2 parameters)
     seed = 0
     [set]                                     # optional: overrides for every case
     "trajectory.settle_s" = 0.3
@@ -81,7 +81,7 @@ from controllers import FEEDBACK_VARIANTS
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write_text, check_folder, writing
 from ddrobot.errors import ClusterLost, InputError
-from ddrobot.sweep import Case, _base, _client, check_workers, run_case
+from ddrobot.sweep import Case, base_scenario, check_workers, dask_client, run_case
 from ddrobot.sweep import parse_spec as parse_sweep_spec
 from ddrobot.urdf_io import read_urdf_text
 
@@ -437,10 +437,7 @@ def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> 
     if not isinstance(description, str):
         raise InputError(f"tune spec description: {description!r} is not allowed; a string")
     tune = _table(data, "tune", "tune", TUNE_KEYS)
-    base = tune.get("base")
-    if base is not None and not isinstance(base, str | dict):
-        raise InputError(f"tune spec tune.base: {base!r} is not allowed; a scenario file name or a table")
-    base_scenario = _base(base, Path(base_dir))
+    base = base_scenario(tune.get("base"), Path(base_dir), "tune spec tune.base")
     variants = _variants("tune.variants", tune.get("variants", list(FEEDBACK_VARIANTS)), FEEDBACK_VARIANTS)
     trials = _whole("tune.trials", tune.get("trials", 50), 1)
     sampler = tune.get("sampler", "tpe")
@@ -450,7 +447,7 @@ def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> 
     fixed = _table(data, "set", "set")
     if FEEDBACK_KEY in fixed:
         raise InputError(f"tune spec set.{FEEDBACK_KEY}: not allowed; the variants are [tune] variants")
-    nominal = sc.resolve(base_scenario, fixed)
+    nominal = sc.resolve(base, fixed)
     parameters = tuple(
         _parameter(k, t, nominal, variants) for k, t in _table(data, "parameters", "parameters").items()
     )
@@ -505,7 +502,7 @@ def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> 
                 _flag(f"constraints.{name}", raw[name]) if flag else _number(f"constraints.{name}", raw[name])
             )
     spec = TuneSpec(
-        base=base_scenario, fixed=fixed, variants=variants, parameters=parameters, grid=grid, zipped=zipped,
+        base=base, fixed=fixed, variants=variants, parameters=parameters, grid=grid, zipped=zipped,
         sample=sample, objective=Objective(metric, aggregate), constraints=Constraints(**limits),
         trials=trials, sampler=sampler, seed=seed, description=description,
     )  # fmt: skip
@@ -982,7 +979,7 @@ def execute(
             if in_process:
                 evaluated, elapsed = _drive(tune, studies, _Inline(), progress)
             else:
-                with _client(workers, scheduler) as client:
+                with dask_client(workers, scheduler) as client:
                     evaluated, elapsed = _drive(tune, studies, _Cluster(client), progress)
         except BaseException:
             try:

@@ -237,3 +237,16 @@ def test_the_shipped_spec_parses_and_the_shipped_result_reads() -> None:
     scenario = tune.tuned_scenario("model-correction")
     params = result["variants"]["model-correction"]["params"]
     assert all(sc.get(scenario, k) == pytest.approx(v) for k, v in params.items())
+
+
+def test_cma_es_finds_the_same_optimum_in_two_dimensions(tmp_path: Path) -> None:
+    """CMA-ES (the ``cmaes`` package; Optuna's sampler needs ≥ 2 parameters): the PD bandwidth's
+    range tops out at 5 Hz, where the ISE e0² (1 + 4ζ²) / (4ζω) is least, at ζ = 1/2."""
+    spec = rigid_spec(40)
+    spec["tune"]["sampler"] = "cmaes"
+    spec["parameters"]["controller.pd.bandwidth_hz"] = {"low": 3.0, "high": BANDWIDTH_HZ}
+    spec["set"] = {k: v for k, v in RIGID.items() if k != "controller.pd.bandwidth_hz"}
+    run = tune.execute(spec, tmp_path, in_process=True, progress=False)
+    best = run.summary["variants"]["raw"]["params"]
+    assert best[DAMPING] == pytest.approx(0.5, abs=0.1)
+    assert best["controller.pd.bandwidth_hz"] > 0.9 * BANDWIDTH_HZ

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
 
-    from ddrobot.tune import TuneSpec
+    from ddrobot.tune_spec import TuneSpec
 
 __all__ = ["best_trials", "history_figure", "history_table", "pareto_figure", "pareto_front", "write_outputs"]
 

@@ -23,6 +23,7 @@ from ddrobot import tune
 from ddrobot.cli import main
 from ddrobot.errors import InputError
 from ddrobot.simulation import build_robot
+from ddrobot.tune_spec import load_spec
 
 BANDWIDTH_HZ, HOLD_S, R0, R1 = 5.0, 1.0, 0.44, 0.46
 RIGID = {
@@ -198,13 +199,13 @@ def mutate(path: str, value: object) -> dict:
 )  # fmt: skip
 def test_a_bad_spec_field_is_one_error_naming_it(path: str, value: object, message: str) -> None:
     with pytest.raises(InputError) as info:
-        tune.load_spec(mutate(path, value))
+        load_spec(mutate(path, value))
     text = str(info.value)
     assert text.startswith("tune spec ") and message in text and "\n" not in text
 
 
 def test_a_latin_hypercube_sample_of_cases_covers_its_ranges() -> None:
-    spec = tune.load_spec(
+    spec = load_spec(
         mutate("cases/sample", {"n": 5, "seed": 2, "ranges": {"plant.payload.mass": [0.0, 1.0]}})
     )
     masses = sorted(c.scenario["plant"]["payload"]["mass"] for c in spec.cases)
@@ -225,7 +226,7 @@ def test_cli_bad_spec_exits_2_with_one_line(tmp_path: Path, capsys) -> None:
 
 
 def test_the_shipped_spec_parses_and_the_shipped_result_reads() -> None:
-    spec = tune.load_spec(sc.EXPERIMENTS / "robust_tuning.toml")
+    spec = load_spec(sc.EXPERIMENTS / "robust_tuning.toml")
     assert spec.variants == ("raw", "conventional", "observer", "model-correction", "notch")
     masses = {c.scenario["plant"]["payload"]["mass"] for c in spec.cases}
     modes = {c.scenario["plant"]["flex"]["frequency_hz"] for c in spec.cases}

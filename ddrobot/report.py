@@ -666,6 +666,7 @@ def render(folder: Path) -> str:
         _fair_section(fair),
         "<h2>Robustly tuned: each loop at its best tuning over a range of plants</h2>",
         _robust_section(metrics.get("robust_tuning"), fair, variants),
+        _image(folder, fig["robust_tuning_pareto"]) if "robust_tuning_pareto" in fig else "",
         "<h2>Scenario</h2>",
         _scenario_table(scenario, comments),
     ]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from ddrobot.analysis import (
     pole_summary,
     write_estimator_figure,
 )
+from ddrobot.atomic import atomic_write
 from ddrobot.claims import THRESHOLDS, evaluate_claims, headline
 from ddrobot.metrics import disturbance_response
 from ddrobot.report import write_report
@@ -395,6 +397,10 @@ def reproduce(
     figures = write_figures(folder, VARIANTS, list(LOAD_EXPERIMENTS))
     figures["estimators"] = "estimators.png"
     figures |= {name: f"{name}.png" for name in ("poles", "loop", "sensitivity", "compliance", "steps")}
+    pareto = None if robust is None else Path(robust["source"]) / "pareto.png"
+    if pareto is not None and pareto.is_file():  # the shipped tuning's performance-robustness plot
+        atomic_write(folder / "robust_tuning_pareto.png", lambda p: shutil.copyfile(pareto, p))
+        figures["robust_tuning_pareto"] = "robust_tuning_pareto.png"
     write_html([folder / "model-correction", folder / "conventional"], folder / "playback.html")
     metrics = {
         "schema": "ddrobot.reproduce/1",

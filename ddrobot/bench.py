@@ -232,6 +232,28 @@ def _process_figures() -> dict[str, Any]:
     }
 
 
+TUNE_TRIALS = 12  # per variant: a short run of experiments/robust_tuning.toml
+
+
+def _tune_figures(workers: int) -> dict[str, Any]:
+    """Trials per second of ``ddrobot tune`` on the shipped spec (all five variants, 18 plant cases)."""
+    from ddrobot.tune import execute
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run = execute(sc.EXPERIMENTS / "robust_tuning.toml", tmp, workers=workers, trials=TUNE_TRIALS,
+                      progress=False)  # fmt: skip
+        wall = time.perf_counter() - t0
+    return {
+        "spec": "robust_tuning.toml",
+        "workers": workers,
+        "trials": run.evaluated,
+        "wall_time_s": figure(wall, "s"),
+        "trials_per_second": figure(run.evaluated / wall, "1/s"),
+        "steady_trials_per_second": figure(run.evaluated / run.elapsed_s, "1/s"),
+    }
+
+
 def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     """Measure the paper scenario's loop, sweeps and scaling (``quick``: the cheap figures)."""
     paper = sc.load()
@@ -259,6 +281,7 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     out["start_up"] = process
     out["reproduce"] = _reproduce_figures()
     out["sweep"]["bench_wall_s"] = figure(sweep_wall, "s")
+    out["tune"] = _tune_figures(workers)
     return out
 
 

@@ -29,6 +29,7 @@ from scipy import signal
 from controllers import FEEDBACK_VARIANTS, DiscreteSystem
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
+from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.plant import Friction, LoadDisturbance
 from ddrobot.results import write_json
@@ -50,6 +51,7 @@ __all__ = [
     "linear_system",
     "loop_figures",
     "loop_margins",
+    "loop_margins_of",
     "loop_response",
     "pole_summary",
     "radial_step",
@@ -220,32 +222,68 @@ def loop_response(
 
 def loop_margins(response: np.ndarray, freqs_hz: np.ndarray, dt: float) -> dict[str, float | None]:
     """Classical margins of a sampled loop response L (python-control's ``stability_margins`` on
-    the frequency-response data) and the peaks of S = 1/(1 + L) and T = L/(1 + L).
+    the frequency-response data, every crossing) and the peaks of S = 1/(1 + L) and T = L/(1 + L).
 
-    Units: dB, degrees, ms, Hz. The delay margin is the phase margin over the gain-crossover
-    frequency. None where the response has no such crossover.
+    A loop conditionally stable through its flexible modes crosses −180° more than once: the gain
+    margin ``gain_db`` is the smallest gain increase that reaches −1 (dB > 0, at
+    ``phase_crossover_hz``) and ``gain_reduction_db`` the smallest decrease that does (dB < 0, at
+    ``lower_phase_crossover_hz``). ``phase_deg`` is the smallest phase margin over the gain
+    crossovers, at ``gain_crossover_hz``; the delay margin ``delay_ms`` is that phase margin over
+    its frequency. Units: dB, degrees, ms, Hz. None where the response has no such crossover.
     """
     import control
 
     data = control.frd(response, 2 * np.pi * np.asarray(freqs_hz), dt=dt)
-    gm, pm, sm, wpc, wgc, _ = control.stability_margins(data)
+    gm, pm, sm, wpc, wgc, _ = (np.atleast_1d(np.asarray(x, dtype=float))
+                               for x in control.stability_margins(data, returnall=True))  # fmt: skip
 
     def hz(w: float) -> float | None:
         return float(w) / (2 * np.pi) if np.isfinite(w) and w > 0 else None
 
+    def db(g: float | None) -> float | None:
+        return None if g is None else float(20 * np.log10(g))
+
+    up = [(g, w) for g, w in zip(gm, wpc, strict=True) if np.isfinite(g) and g > 1]
+    down = [(g, w) for g, w in zip(gm, wpc, strict=True) if np.isfinite(g) and 0 < g < 1]
+    gain_up, w_up = min(up) if up else (None, np.nan)
+    gain_down, w_down = max(down) if down else (None, np.nan)
+    finite = [(p, w) for p, w in zip(pm, wgc, strict=True) if np.isfinite(p) and np.isfinite(w) and w > 0]
+    phase, w_gc = min(finite) if finite else (None, np.nan)
     sensitivity, complementary = np.abs(1 / (1 + response)), np.abs(response / (1 + response))
-    delay = np.radians(pm) / wgc if np.isfinite(pm) and np.isfinite(wgc) and wgc > 0 else None
     return {
-        "gain_db": float(20 * np.log10(gm)) if np.isfinite(gm) and gm > 0 else None,
-        "phase_deg": float(pm) if np.isfinite(pm) else None,
-        "delay_ms": None if delay is None else 1e3 * float(delay),
-        "gain_crossover_hz": hz(wgc),
-        "phase_crossover_hz": hz(wpc),
-        "stability_margin": float(sm) if np.isfinite(sm) else None,
+        "gain_db": db(gain_up),
+        "gain_reduction_db": db(gain_down),
+        "phase_deg": None if phase is None else float(phase),
+        "delay_ms": None if phase is None else 1e3 * float(np.radians(phase) / w_gc),
+        "gain_crossover_hz": hz(w_gc),
+        "phase_crossover_hz": hz(w_up),
+        "lower_phase_crossover_hz": hz(w_down),
+        "stability_margin": float(sm.min()) if len(sm) and np.isfinite(sm).any() else None,
         "sensitivity_peak_db": float(20 * np.log10(sensitivity.max())),
         "sensitivity_peak_hz": float(freqs_hz[int(np.argmax(sensitivity))]),
         "complementary_peak_db": float(20 * np.log10(complementary.max())),
     }
+
+
+def loop_margins_of(loop: LinearLoop, freqs_hz: np.ndarray) -> tuple[list[np.ndarray], dict[str, list[Any]]]:
+    """L broken at each motor's torque (the other closed) on ``freqs_hz``, and its
+    :func:`loop_margins`, each a list [motor 1, motor 2]. The peaks of S and T are refined on a
+    dense grid around the sampled maximum, so a sharp resonance is not under-read."""
+    responses, per_motor = [], []
+    for m in range(loop.b.shape[1]):
+        h = loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs_hz)
+        margins = loop_margins(h, freqs_hz, loop.dt)
+        peaks = (("sensitivity_peak", lambda x: 1 / (1 + x)), ("complementary_peak", lambda x: x / (1 + x)))
+        for key, peak_of in peaks:
+            k = int(np.argmax(np.abs(peak_of(h))))
+            near = np.linspace(freqs_hz[max(k - 1, 0)], freqs_hz[min(k + 1, len(freqs_hz) - 1)], 401)
+            local = np.abs(peak_of(loop_response(loop.a, loop.b, loop.c, loop.dt, m, near)))
+            margins[f"{key}_db"] = max(margins[f"{key}_db"], float(20 * np.log10(local.max())))
+            if key == "sensitivity_peak":
+                margins["sensitivity_peak_hz"] = float(near[int(np.argmax(local))])
+        responses.append(h)
+        per_motor.append(margins)
+    return responses, {key: [m[key] for m in per_motor] for key in per_motor[0]}
 
 
 def _num(value: float | None, spec: str) -> str:
@@ -585,16 +623,13 @@ def _pole_figure(poles: dict[str, np.ndarray], path: Path) -> None:
     plt.close(fig)
 
 
+MARGIN_KEYS = ("gain_db", "gain_reduction_db", "phase_deg", "delay_ms", "gain_crossover_hz",
+               "phase_crossover_hz", "lower_phase_crossover_hz", "stability_margin")  # fmt: skip
+
+
 def _loop_frequencies(scenario: dict[str, Any], points: int = 1200) -> np.ndarray:
     """Hz: log-spaced from 0.1 Hz to just below the Nyquist frequency of the servo."""
     return np.logspace(-1, np.log10(0.4999 * scenario["controller"]["rate_hz"]), points)
-
-
-def _margins(loop: LinearLoop, freqs_hz: np.ndarray) -> tuple[list[np.ndarray], dict[str, list[Any]]]:
-    """L per motor and its margins and S/T peaks, each a list [motor 1, motor 2]."""
-    responses = [loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs_hz) for m in range(loop.b.shape[1])]
-    per_motor = [loop_margins(h, freqs_hz, loop.dt) for h in responses]
-    return responses, {key: [m[key] for m in per_motor] for key in per_motor[0]}
 
 
 def _radial_unit(direction: float) -> np.ndarray:
@@ -643,7 +678,7 @@ def loop_analysis(
             "motor": [step_figures(r["link"][:, m], r["t"]) for m, r in enumerate(per_motor)],  # link angle m
         }
         poles[fb] = scipy.linalg.eigvals(system.closed)
-        responses[fb], loops[fb] = _margins(system, freqs)
+        responses[fb], loops[fb] = loop_margins_of(system, freqs)
     _pole_figure(poles, folder / "poles.png")
     loop_figures(responses, freqs, folder, loops)
     compliance_figure(compliances, freqs, folder / "compliance.png")
@@ -651,10 +686,8 @@ def loop_analysis(
     return {
         "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
         "margins": {
-            fb: {k: m[k] for k in ("gain_db", "phase_deg", "delay_ms", "gain_crossover_hz",
-                                   "phase_crossover_hz", "stability_margin")}
-            for fb, m in loops.items()
-        },  # per variant, [motor 1, motor 2]: dB, deg, ms, Hz, Hz, min |1 + L|; loop broken at the torque
+            fb: {k: m[k] for k in MARGIN_KEYS} for fb, m in loops.items()
+        },  # per variant, [motor 1, motor 2]: dB, dB, deg, ms, Hz, Hz, Hz, min |1 + L|; broken at the torque
         "sensitivity": {
             fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
                  "complementary_peak_db": m["complementary_peak_db"]}
@@ -700,19 +733,25 @@ def _feasible(
     criteria: dict[str, float],
 ) -> dict[str, Any]:
     """Stability, the smallest phase margin and the largest Ms over the motors, and which criterion
-    fails first (``failed``: None, "unstable", "phase margin", "Ms")."""
+    fails first (``failed``: None, "unstable", "phase margin", "Ms"), where (``at_hz``: the unstable
+    pole's frequency, the gain crossover or the Ms peak) and at which ``motor`` (0, 1)."""
     loop = linear_system(scenario, radius=radius, direction=direction)
-    if _unstable(loop):
-        return {"phase_deg": None, "ms_db": None, "failed": "unstable"}
-    _, m = _margins(loop, freqs_hz)
-    phase = min((p for p in m["phase_deg"] if p is not None), default=None)
-    ms = max(m["sensitivity_peak_db"])
-    failed = None
+    poles = scipy.linalg.eigvals(loop.closed)
+    if np.abs(poles).max() > 1.0:
+        worst = poles[int(np.argmax(np.abs(poles)))]
+        return {"phase_deg": None, "ms_db": None, "failed": "unstable", "motor": None,
+                "at_hz": float(abs(np.angle(worst)) / (2 * np.pi * loop.dt))}  # fmt: skip
+    _, m = loop_margins_of(loop, freqs_hz)
+    phases = [np.inf if p is None else p for p in m["phase_deg"]]
+    weak, peaky = int(np.argmin(phases)), int(np.argmax(m["sensitivity_peak_db"]))
+    phase = None if np.isinf(phases[weak]) else float(phases[weak])
+    ms = float(m["sensitivity_peak_db"][peaky])
+    out = {"phase_deg": phase, "ms_db": ms, "failed": None, "motor": None, "at_hz": None}
     if phase is None or phase < criteria["phase_margin_deg"]:
-        failed = "phase margin"
+        out |= {"failed": "phase margin", "motor": weak, "at_hz": m["gain_crossover_hz"][weak]}
     elif ms > criteria["sensitivity_peak_db"]:
-        failed = "Ms"
-    return {"phase_deg": phase, "ms_db": ms, "failed": failed}
+        out |= {"failed": "Ms", "motor": peaky, "at_hz": m["sensitivity_peak_hz"][peaky]}
+    return out
 
 
 TUNING_KEYS = (
@@ -734,15 +773,45 @@ _BANDWIDTHS = {
 SCAN_SPAN = 8.0  # each parameter is scanned from its value / 8 to its value × 8
 
 
-def _edge(check: Any, inside: float, outside: float, steps: int = 5) -> float:
-    """Bisect (in log) between a feasible and an infeasible value; returns the last feasible one."""
+def _edge(check: Any, inside: float, outside: float, steps: int = 5) -> tuple[float, dict[str, Any]]:
+    """Bisect (in log) between a feasible and an infeasible value: the last feasible value, and the
+    check of the nearest infeasible one (what fails there, at what frequency)."""
+    failing = check(outside)
     for _ in range(steps):
         middle = float(np.sqrt(inside * outside))
-        if check(middle)["failed"] is None:
+        result = check(middle)
+        if result["failed"] is None:
             inside = middle
         else:
-            outside = middle
-    return inside
+            outside, failing = middle, result
+    return inside, failing
+
+
+def _allowed(scenario: dict[str, Any], key: str, values: np.ndarray) -> np.ndarray:
+    """The values of ``key`` the scenario's ranges allow (e.g. a filter below the Nyquist frequency)."""
+    keep = []
+    for v in values:
+        try:
+            sc.resolve(scenario, {key: float(v)})
+        except InputError:
+            continue
+        keep.append(v)
+    return np.asarray(keep)
+
+
+def _runs(values: list[float], ok: list[bool]) -> list[tuple[float, float]]:
+    """The contiguous runs of ``ok`` values, as (first, last)."""
+    runs: list[tuple[float, float]] = []
+    for v, good, previous in zip(values, ok, [False, *ok[:-1]], strict=True):
+        if good:
+            runs.append((runs.pop()[0], v) if previous else (v, v))
+    return runs
+
+
+def _label(key: str, variant: str) -> str:
+    if key == "controller.filter.cutoff_hz" and variant != "model-correction":
+        return "low-pass filter cutoff"
+    return _BANDWIDTHS[key]
 
 
 def tuning_guidance(
@@ -756,18 +825,21 @@ def tuning_guidance(
 ) -> dict[str, Any]:
     """Which values of each bandwidth keep the scenario's loop stable with margin, the others fixed.
 
-    Each of :data:`TUNING_KEYS` that acts on the scenario's feedback variant (changing it changes the
-    loop transfer at the torque input) is scanned over ``points`` log-spaced values from its value / 8
-    to × 8; the feasible interval around the current value (stable, phase margin ≥
-    ``phase_margin_deg`` degrees and Ms ≤ ``sensitivity_peak_db`` dB at both motors) is refined by
-    bisection to under 1 %. Each bound
-    is also given as a ratio to the other bandwidths in play, with the criterion that fails beyond it.
+    Each of :data:`TUNING_KEYS` that acts on the scenario's feedback variant (changing it changes
+    the loop transfer at the torque input) is scanned over ``points`` log-spaced values from its
+    value / 8 to × 8, within the key's allowed range; the feasible interval around the current value
+    (stable, phase margin ≥ ``phase_margin_deg`` degrees and Ms ≤ ``sensitivity_peak_db`` dB at both
+    motors) is refined by bisection to under 1 %. Beyond each bound the failing criterion is named
+    with where it fails (frequency, motor), and the bound is given as a ratio to the other bandwidths
+    in play (context, not a rule: move another bandwidth and the bound moves).
 
     Returns plain data: ``criteria``, ``current`` (phase margin, Ms, failed), ``parameters`` (per
-    key: value, low, high, limits, ratios; None: beyond the scan) and ``statements`` (a sentence each).
+    key: value, scanned, low, high, ``*_limited_by``, ``*_at_hz``, ``*_motor``, ``*_ratios``; None:
+    beyond the scan; or, if the current value fails, ``feasible_ranges``) and ``statements``.
     """
     criteria = {"phase_margin_deg": phase_margin_deg, "sensitivity_peak_db": sensitivity_peak_db}
     freqs = _loop_frequencies(scenario, points=600)
+    variant = scenario["controller"]["feedback"]
 
     def check(key: str, value: float) -> dict[str, Any]:
         return _feasible(sc.resolve(scenario, {key: value}), radius, direction, freqs, criteria)
@@ -782,7 +854,8 @@ def tuning_guidance(
     base = loop_at(scenario)
 
     def acts(key: str, value: float) -> bool:  # it changes the loop seen at the torque input
-        return not np.allclose(loop_at(sc.resolve(scenario, {key: value * 1.5})), base, rtol=1e-9, atol=0)
+        moved = _allowed(scenario, key, np.array([value * 1.5, value / 1.5]))[0]
+        return not np.allclose(loop_at(sc.resolve(scenario, {key: float(moved)})), base, rtol=1e-9, atol=0)
 
     values = {key: float(sc.get(scenario, key)) for key in TUNING_KEYS}
     values = {k: v for k, v in values.items() if v > 0 and acts(k, v)}  # set, and used by the variant
@@ -791,44 +864,59 @@ def tuning_guidance(
     for key, value in values.items():
         grid = value * np.logspace(-np.log10(SCAN_SPAN), np.log10(SCAN_SPAN), points)
         grid[points // 2] = value
-        ok = [check(key, float(v))["failed"] for v in grid]
-        centre = points // 2
+        grid = _allowed(scenario, key, grid)
+        ok = [check(key, float(v))["failed"] is None for v in grid]
+        centre = int(np.argmin(np.abs(grid - value)))
         entry: dict[str, Any] = {"value": value, "scanned": [float(grid[0]), float(grid[-1])]}
-        if ok[centre] is not None:
-            entry["feasible_values"] = [float(v) for v, f in zip(grid, ok, strict=True) if f is None]
+        if not ok[centre]:
+            entry["feasible_ranges"] = _runs([float(v) for v in grid], ok)
             parameters[key] = entry
             continue
         lo, hi = centre, centre
-        while lo > 0 and ok[lo - 1] is None:
+        while lo > 0 and ok[lo - 1]:
             lo -= 1
-        while hi < points - 1 and ok[hi + 1] is None:
+        while hi < len(grid) - 1 and ok[hi + 1]:
             hi += 1
         probe = partial(check, key)
         for side, k, step in (("low", lo, -1), ("high", hi, 1)):
-            at_end = k + step < 0 or k + step >= points
-            edge = None if at_end else _edge(probe, float(grid[k]), float(grid[k + step]))
+            if k + step < 0 or k + step >= len(grid):
+                edge, failing = None, {"failed": None, "at_hz": None, "motor": None}
+            else:
+                edge, failing = _edge(probe, float(grid[k]), float(grid[k + step]))
             entry[side] = edge
-            entry[f"{side}_limited_by"] = None if at_end else ok[k + step]
+            entry[f"{side}_limited_by"] = failing["failed"]
+            entry[f"{side}_at_hz"] = failing["at_hz"]
+            entry[f"{side}_motor"] = None if failing["motor"] is None else failing["motor"] + 1
             others = {o: v for o, v in values.items() if o != key}
             entry[f"{side}_ratios"] = {o: None if edge is None else edge / v for o, v in others.items()}
         parameters[key] = entry
-    statements = [_statement(key, entry, current, criteria) for key, entry in parameters.items()]
-    return {"criteria": criteria, "variant": scenario["controller"]["feedback"], "current": current,
-            "parameters": parameters, "statements": statements}  # fmt: skip
+    statements = [_statement(key, entry, current, criteria, variant) for key, entry in parameters.items()]
+    return {"criteria": criteria, "variant": variant, "current": current, "parameters": parameters,
+            "statements": statements}  # fmt: skip
 
 
-def _statement(key: str, entry: dict[str, Any], current: dict[str, Any], criteria: dict[str, float]) -> str:
-    """One sentence: the feasible range of ``key`` and its bounds relative to the other bandwidths."""
-    fails = {
-        "Ms": f"Ms exceeds {criteria['sensitivity_peak_db']:g} dB",
-        "phase margin": f"the phase margin falls below {criteria['phase_margin_deg']:g}°",
-        "unstable": "the loop is unstable",
-    }
-    value, name = entry["value"], _BANDWIDTHS[key]
-    if "feasible_values" in entry:
-        seen = entry["feasible_values"]
-        where = f"; in the scan it holds from {min(seen):.3g} to {max(seen):.3g} Hz" if seen else ""
-        return f"{key} = {value:g} Hz ({name}): {fails[current['failed']]} already{where}."
+def _failure(failed: str, at_hz: float | None, motor: int | None, criteria: dict[str, float]) -> str:
+    """A failed criterion in words, with where it fails."""
+    where = "" if at_hz is None else f" at {at_hz:.3g} Hz" + ("" if motor is None else f", motor {motor}")
+    return {
+        "Ms": f"Ms exceeds {criteria['sensitivity_peak_db']:g} dB{where}",
+        "phase margin": f"the phase margin falls below {criteria['phase_margin_deg']:g}°{where}",
+        "unstable": f"the loop is unstable (a pole{where})",
+    }[failed]
+
+
+def _statement(
+    key: str, entry: dict[str, Any], current: dict[str, Any], criteria: dict[str, float], variant: str
+) -> str:
+    """One sentence: the feasible range of ``key``, what fails beyond each bound and where, and the
+    bounds relative to the other bandwidths."""
+    value, name = entry["value"], _label(key, variant)
+    if "feasible_ranges" in entry:
+        runs = [f"{a:.3g} Hz" if a == b else f"{a:.3g}–{b:.3g} Hz" for a, b in entry["feasible_ranges"]]
+        where = f"; in the scan it holds only at {' and '.join(runs)}" if runs else "; nowhere in the scan"
+        failed = _failure(current["failed"], current["at_hz"],
+                          None if current["motor"] is None else current["motor"] + 1, criteria)  # fmt: skip
+        return f"{key} = {value:g} Hz ({name}): {failed}{where}."
 
     def span(side: str) -> str:
         if entry[side] is not None:
@@ -837,12 +925,13 @@ def _statement(key: str, entry: dict[str, Any], current: dict[str, Any], criteri
         return f"{'below' if side == 'low' else 'above'} {end:.3g} Hz (the scan's end)"
 
     def bound(side: str) -> str:
-        edge = entry[side]
-        if edge is None:
+        if entry[side] is None:
             return ""
-        ratios = ", ".join(f"{r:.2f} × the {_BANDWIDTHS[o]}" for o, r in entry[f"{side}_ratios"].items())
-        where = "Lower bound (below" if side == "low" else "Upper bound (above"
-        return f" {where} it {fails[entry[side + '_limited_by']]}) = {ratios}."
+        ratios = ", ".join(f"{r:.2f} × the {_label(o, variant)}" for o, r in entry[f"{side}_ratios"].items())
+        limit = [entry[f"{side}_{k}"] for k in ("limited_by", "at_hz", "motor")]
+        failed = _failure(*limit, criteria)
+        where = "Below" if side == "low" else "Above"
+        return f" {where} {entry[side]:.3g} Hz {failed}; the bound is {ratios}."
 
     subject = "this tuning holds for a mode" if key.startswith("plant.") else "the criteria hold"
     room = [f"× {entry['high'] / value:.2f} up" if entry["high"] else "",
@@ -885,6 +974,8 @@ def analyze(
     }  # fmt: skip
     plant = build_plant(scenario)
     theta0 = plant.model.inverse_kinematics(radius, direction)
+    guidance = tuning_guidance(scenario, **where, phase_margin_deg=phase_margin_deg,
+                               sensitivity_peak_db=sensitivity_peak_db)  # fmt: skip
     _bode_figure(resp, folder / "estimators.png")
     summary = {
         "schema": "ddrobot.analysis/1",
@@ -894,8 +985,7 @@ def analyze(
         "model_ratio": resp["model_ratio"].tolist(),
         "estimators_with_model_error": estimators,
         **loop_analysis(scenario, folder, **where),
-        "guidance": tuning_guidance(scenario, **where, phase_margin_deg=phase_margin_deg,
-                                    sensitivity_peak_db=sensitivity_peak_db),
+        "guidance": guidance,
         "natural_frequencies_hz": plant.natural_frequencies(theta0),
         "firmware": {
             "dt_s": dt,

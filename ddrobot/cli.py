@@ -211,13 +211,18 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     def num(values: list[float | None], fmt: str) -> str:
         return ", ".join("none" if v is None else format(v, fmt) for v in values)
 
-    print("margins, loop broken at each motor's torque (motor 1, 2):")
+    print("margins, loop broken at each motor's torque (motor 1, 2; gain: up at the upper -180° crossing, "
+          "down at the lower one):")  # fmt: skip
     for name, m in summary["margins"].items():
         s = summary["sensitivity"][name]
+        stable = summary["loop"][name]["stable"]
+        unstable = "" if stable else " (closed loop UNSTABLE: margins of its crossings only)"
         print(
             f"{name:<17} phase {num(m['phase_deg'], '.1f')} deg at {num(m['gain_crossover_hz'], '.1f')} Hz; "
-            f"gain {num(m['gain_db'], '.1f')} dB; delay {num(m['delay_ms'], '.2f')} ms; "
-            f"Ms {num(s['peak_db'], '.1f')} dB"
+            f"gain up {num(m['gain_db'], '.1f')} dB at {num(m['phase_crossover_hz'], '.0f')} Hz, "
+            f"down {num(m['gain_reduction_db'], '.1f')} dB at "
+            f"{num(m['lower_phase_crossover_hz'], '.1f')} Hz; "
+            f"delay {num(m['delay_ms'], '.2f')} ms; Ms {num(s['peak_db'], '.1f')} dB{unstable}"
         )
     for name, marks in summary["estimators_with_model_error"].items():
         at = marks["5_hz"]

@@ -196,7 +196,9 @@ def _stability_table(loops: dict[str, dict[str, Any]], variants: dict[str, dict[
     )
 
 
-def _servo_section(servo: dict[str, Any] | None, fig: dict[str, str], folder: Path) -> str:
+def _servo_section(
+    servo: dict[str, Any] | None, loops: dict[str, Any], fig: dict[str, str], folder: Path
+) -> str:
     """Margins, S/T peaks, compliance and step responses of every variant (``ddrobot analyze``)."""
     if not servo:
         return "<p>Not computed.</p>"
@@ -205,8 +207,10 @@ def _servo_section(servo: dict[str, Any] | None, fig: dict[str, str], folder: Pa
         sens, comp = servo["sensitivity"][name], servo["compliance"][name]
         load, ref = servo["load_step"][name], servo["reference_step"][name]
         radial = ref["radial"]
+        stable = loops.get(name, {}).get("stable", True)
         rows.append([
-            html.escape(name), fmt(m["phase_deg"]), fmt(m["gain_db"]), fmt(m["delay_ms"]),
+            html.escape(name) + ("" if stable else " (unstable)"), fmt(m["phase_deg"]), fmt(m["gain_db"]),
+            fmt(m.get("gain_reduction_db")), fmt(m["delay_ms"]),
             fmt(m["gain_crossover_hz"]), fmt(sens["peak_db"]), fmt(sens["complementary_peak_db"]),
             fmt(comp["wafer_peak_m_per_nm"], 1e6),
             "unstable" if load["unstable"] else f"{fmt(load['peak_wafer_m_per_nm'], 1e6)} µm at "
@@ -214,7 +218,8 @@ def _servo_section(servo: dict[str, Any] | None, fig: dict[str, str], folder: Pa
             "unstable" if ref["unstable"] else f"{fmt(radial['overshoot_pct'], digits=2)} %, "
             f"{fmt(radial['rise_time_ms'])} ms, {fmt(radial['settling_time_ms'])} ms",
         ])  # fmt: skip
-    head = ["feedback", "phase margin [deg]", "gain margin [dB]", "delay margin [ms]", "gain crossover [Hz]",
+    head = ["feedback", "phase margin [deg]", "gain margin up [dB]", "gain margin down [dB]",
+            "delay margin [ms]", "gain crossover [Hz]",
             "Ms [dB]", "Mt [dB]", "wafer compliance peak [µm/(N m)]",
             "1 N m load step: wafer peak, time, settling (5 %)",
             "radial step: overshoot, rise 10–90 %, settling (2 %)"]  # fmt: skip
@@ -223,7 +228,10 @@ def _servo_section(servo: dict[str, Any] | None, fig: dict[str, str], folder: Pa
     return (
         f"<p>The loop linearized at rest at r = {MID_STROKE_RADIUS:g} m, as above. Margins: the loop broken "
         "at one motor's torque input with the other loop closed (motor 1, 2; python-control on the sampled "
-        "response); Ms and Mt: the peaks of S = 1/(1 + L) and T = L/(1 + L); compliance: link-side load "
+        "response; gain margin up and down: the gain increase and decrease that reach −1 at the upper "
+        "and lower −180° crossings, as the flexible modes make these loops conditionally stable; an "
+        "unstable loop's margins describe its crossings only); Ms and Mt: the peaks of S = 1/(1 + L) "
+        "and T = L/(1 + L); compliance: link-side load "
         "torque to the wafer; steps: the linearized closed loop, no feedforward (the tests hold it to a "
         "small simulated step within 0.2 % of the step). <code>ddrobot analyze</code> adds the tuning "
         "guidance for a scenario.</p>" + table(head, rows) + images
@@ -276,7 +284,7 @@ def _robust_section(
         f"<code>{html.escape(Path(robust['source']).name)}</code>, not tuned by this run. Ratios: a loop's "
         "objective over model correction's (above 1: model correction is better).</p>"
         + table_html
-        + "<p>Conventional / model correction, three ways:</p>"
+        + f"<p>Conventional / model correction, {len(compare)} ways:</p>"
         + table(["comparison", "measure", "conventional / model correction"], compare, left=(0, 1))
     )
 
@@ -626,7 +634,7 @@ def render(folder: Path) -> str:
         "percent per period; this can.</p>",
         _stability_table(loops, variants),
         "<h3>Margins, sensitivity, compliance and step responses</h3>",
-        _servo_section(metrics.get("servo_analysis"), fig, folder),
+        _servo_section(metrics.get("servo_analysis"), loops, fig, folder),
         "<h2>Metrics per feedback variant</h2>",
         _variant_table(variants),
         "<h3>RMS velocity error [rad/s] of every estimate, against the true rotor velocity and its "

@@ -115,9 +115,9 @@ def _extreme(pick: Callable[..., float], values: list[float | None]) -> float | 
 def linear_case(scenario: dict[str, Any], stop_unstable: bool = False) -> dict[str, float | None]:
     """The linear view of one case: the spectral radius of the closed loop (< 1: stable) and, with
     the loop broken at each motor's torque command in turn, the smallest phase margin (degrees) and
-    gain margin (dB) and the largest sensitivity peak Ms (dB) over the motors (None: no crossover;
+    (upward) gain margin (dB) and the largest sensitivity peak Ms (dB) over the motors (None: no crossover;
     not computed for an unstable loop with ``stop_unstable``)."""
-    from ddrobot.analysis import linear_system, loop_margins, loop_response
+    from ddrobot.analysis import linear_system, loop_margins_of
 
     loop = linear_system(scenario)
     out: dict[str, float | None] = {"spectral_radius": float(np.abs(np.linalg.eigvals(loop.closed)).max())}
@@ -125,13 +125,10 @@ def linear_case(scenario: dict[str, Any], stop_unstable: bool = False) -> dict[s
         return out
     top = NYQUIST_FRACTION * scenario["controller"]["rate_hz"]
     freqs = np.logspace(np.log10(LOW_HZ), np.log10(top), LOOP_FREQUENCIES)
-    margins = [
-        loop_margins(loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs), freqs, loop.dt)
-        for m in range(loop.b.shape[1])
-    ]
-    out["phase_margin_deg"] = _extreme(min, [m["phase_deg"] for m in margins])
-    out["gain_margin_db"] = _extreme(min, [m["gain_db"] for m in margins])
-    out["sensitivity_peak_db"] = _extreme(max, [m["sensitivity_peak_db"] for m in margins])
+    _, margins = loop_margins_of(loop, freqs)  # each a list over the motors
+    out["phase_margin_deg"] = _extreme(min, margins["phase_deg"])
+    out["gain_margin_db"] = _extreme(min, margins["gain_db"])
+    out["sensitivity_peak_db"] = _extreme(max, margins["sensitivity_peak_db"])
     return out
 
 

@@ -258,7 +258,7 @@ def _summary_html(spec: TuneSpec, summary: dict[str, Any]) -> str:
     body.append(f'<h2>Performance against robustness</h2><img src="{PARETO_PNG}" alt="Pareto plot">')
     body.append(f'<h2>Optimization history</h2><img src="{HISTORY_PNG}" alt="history">')
     keys = list(spec.cases[0].params)
-    body.append("<h2>Plant cases: the best trial of each variant in each</h2>")
+    body.append("<h2>Plant cases: the best trial of each variant in each case</h2>")
     names = [n for n, v in variants.items() if v["cases"]]
     rows = [
         [str(i), *(text(c.params[k]) for k in keys),
@@ -290,7 +290,8 @@ def write_outputs(
         "schema": SCHEMA, "complete": complete, "description": spec.description,
         "objective": {"metric": spec.objective.metric, "aggregate": spec.objective.aggregate},
         "constraints": {n: getattr(spec.constraints, n) for n in spec.constraints.names[:-1]},
-        "trials_per_variant": spec.trials, "sampler": spec.sampler,
+        "trials_per_variant": max([spec.trials, *(v["trials"] for v in variants.values())]),  # rerun: fewer
+        "sampler": spec.sampler,
         "parameters": {p.key: {"low": p.low, "high": p.high, "log": p.log, "variants": list(p.variants)}
                        for p in spec.parameters},
         "cases": [c.params for c in spec.cases],

@@ -39,6 +39,7 @@ Tune spec (TOML)
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import os
@@ -142,9 +143,11 @@ class Objective:
         motors = {re.sub(r"\.m\d+$", "", k) for k in metrics if re.search(r"\.m\d+$", k)}
         if self.metric not in metrics and self.metric not in motors:
             names = sorted(k for k, v in metrics.items() if isinstance(v, int | float)) + sorted(motors)
+            close = difflib.get_close_matches(self.metric, names, n=5, cutoff=0.4)
+            hint = f"e.g. {', '.join(close)}" if close else f"e.g. {', '.join(names[:5])}"
             raise InputError(
-                f"tune spec objective.metric: {self.metric!r} is not allowed; a metric of a run: "
-                + ", ".join(names)
+                f"tune spec objective.metric: {self.metric!r} is not allowed; a numeric metric of a run "
+                f"({hint}; all {len(names)} in docs/results.md)"
             )
 
 
@@ -313,7 +316,9 @@ def _parameter(key: str, table: Any, nominal: dict[str, Any], variants: tuple[st
             raise InputError(f"tune spec {name}.{bound}: missing; give the interval as low and high")
     low, high = _number(f"{name}.low", table["low"]), _number(f"{name}.high", table["high"])
     if not low < high:
-        raise InputError(f"tune spec {name}.high: {high!r} is not allowed; greater than low = {low!r}")
+        raise InputError(
+            f"tune spec {name}.high: {high!r} is not allowed; it must be greater than low = {low!r}"
+        )
     log = _flag(f"{name}.log", table.get("log", False))
     if log and low <= 0:
         raise InputError(f"tune spec {name}.low: {low!r} is not allowed; > 0 with log = true")

@@ -145,3 +145,24 @@ def test_load_step_of_the_linear_loop_matches_the_simulation_at_small_amplitude(
     assert not linear["unstable"] and 0 < linear["peak_time_ms"] < 100 and linear["peak_wafer_m_per_nm"] > 0
     unstable = load_step(sc.resolve(scenario, {"controller.feedback": "conventional"}), duration_s=0.05)
     assert unstable["unstable"] and unstable["peak_wafer_m_per_nm"] is None
+
+
+def test_upper_and_lower_gain_margins_of_the_conditionally_stable_loop() -> None:
+    """Model correction crosses −180° twice per motor (below crossover and at the motor-side
+    resonance): the gain may rise to the upper crossing's 1/|L| and fall to the lower one's. Both
+    against a hand interpolation of the sampled phase crossings."""
+    loop_a, loop_b, loop_c, dt = linear_loop(sc.load())
+    f = np.logspace(-1, np.log10(999.9), 40000)
+    for motor in (0, 1):
+        h = loop_response(loop_a, loop_b, loop_c, dt, motor, f)
+        got = loop_margins(h[::20], f[::20], dt)  # 2000 points for the tool, 40 000 for the reference
+        k = np.nonzero((np.sign(h.imag[:-1]) != np.sign(h.imag[1:])) & (h.real[:-1] < 0))[0]
+        w = h.imag[k] / (h.imag[k] - h.imag[k + 1])  # linear interpolation of Im L = 0
+        crossing_hz, gain = f[k] + w * (f[k + 1] - f[k]), np.abs(h[k] + w * (h[k + 1] - h[k]))
+        upper = crossing_hz[gain < 1][np.argmax(gain[gain < 1])]
+        lower = crossing_hz[gain > 1][np.argmin(gain[gain > 1])]
+        assert got["gain_db"] == pytest.approx(-20 * np.log10(gain[gain < 1].max()), abs=0.05)
+        assert got["phase_crossover_hz"] == pytest.approx(upper, rel=0.01)
+        assert got["gain_reduction_db"] == pytest.approx(-20 * np.log10(gain[gain > 1].min()), abs=0.05)
+        assert got["lower_phase_crossover_hz"] == pytest.approx(lower, rel=0.01)
+        assert got["gain_db"] > 0 > got["gain_reduction_db"]

@@ -74,15 +74,20 @@ def test_reference_step_per_motor_superposes_to_the_radial_step() -> None:
 
 
 def _holds(scenario: dict, key: str, value: float, criteria: dict) -> bool:
-    """The criteria evaluated from scratch: stable, PM and Ms at both motors."""
+    """The criteria evaluated from scratch: stable, PM (python-control) and Ms (a dense grid of
+    20 000 frequencies) at both motors."""
     changed = sc.resolve(scenario, {key: value})
     loop = linear_system(changed)
     if np.abs(np.linalg.eigvals(loop.closed)).max() >= 1:
         return False
     f = np.logspace(-1, np.log10(999.9), 600)
-    margins = [loop_margins(loop_response(loop.a, loop.b, loop.c, loop.dt, m, f), f, loop.dt) for m in (0, 1)]
-    return all(m["phase_deg"] is not None and m["phase_deg"] >= criteria["phase_margin_deg"]
-               and m["sensitivity_peak_db"] <= criteria["sensitivity_peak_db"] for m in margins)  # fmt: skip
+    dense = np.logspace(-1, np.log10(999.9), 20000)
+    for m in (0, 1):
+        phase = loop_margins(loop_response(loop.a, loop.b, loop.c, loop.dt, m, f), f, loop.dt)["phase_deg"]
+        ms = 20 * np.log10(np.abs(1 / (1 + loop_response(loop.a, loop.b, loop.c, loop.dt, m, dense))).max())
+        if phase is None or phase < criteria["phase_margin_deg"] or ms > criteria["sensitivity_peak_db"]:
+            return False
+    return True
 
 
 def test_guidance_bounds_are_where_the_criteria_stop_holding() -> None:
@@ -110,5 +115,22 @@ def test_guidance_bounds_are_where_the_criteria_stop_holding() -> None:
 def test_guidance_for_the_conventional_loop_leaves_out_the_observer() -> None:
     guide = tuning_guidance(sc.resolve(sc.load(), {"controller.feedback": "conventional"}), points=5)
     assert guide["current"]["failed"] == "unstable"
+    assert guide["current"]["at_hz"] == pytest.approx(15.5, abs=0.2)  # the unstable mode
     assert "controller.observer.bandwidth_hz" not in guide["parameters"]
-    assert all("already" in line for line in guide["statements"])
+    assert all("feasible_ranges" in entry for entry in guide["parameters"].values())
+    assert all("the loop is unstable (a pole at 15.5 Hz)" in line for line in guide["statements"])
+    assert "(low-pass filter cutoff)" in " ".join(guide["statements"])  # not a corrector here
+
+
+def test_guidance_scans_only_allowed_values() -> None:
+    """A notch at 330 Hz × 8 would pass the Nyquist frequency (1 kHz): the scan stops inside."""
+    guide = tuning_guidance(sc.resolve(sc.load(), {"controller.feedback": "notch"}), points=5)
+    notch = guide["parameters"]["controller.notch.center_hz"]
+    assert notch["scanned"][1] < 1000.0 and notch["scanned"][0] == pytest.approx(330 / 8)
+
+
+def test_runs_groups_contiguous_feasible_values() -> None:
+    from ddrobot.analysis import _runs
+
+    assert _runs([1.0, 2.0, 3.0, 4.0, 5.0], [True, True, False, False, True]) == [(1.0, 2.0), (5.0, 5.0)]
+    assert _runs([1.0, 2.0], [False, False]) == []

@@ -317,7 +317,8 @@ def robust_tuning_summary(folder: str | Path | None = None) -> dict[str, Any] | 
     keys = ("objective", "phase_margin_min_deg", "gain_margin_min_db", "sensitivity_peak_max_db", "feasible",
             "trials", "params", "scenario")  # fmt: skip
     variants = {name: {k: entry.get(k) for k in keys} for name, entry in data["variants"].items()}
-    others = {n: v["objective"] for n, v in variants.items() if n != "model-correction" and v["objective"]}
+    others = {n: v["objective"] for n, v in variants.items()
+              if n != "model-correction" and v["objective"] is not None}  # fmt: skip
     mc = variants.get("model-correction", {}).get("objective")
     best_other = min(others, key=others.get) if others else None
     limits = data["constraints"]

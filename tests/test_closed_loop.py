@@ -34,27 +34,25 @@ def wafer_path(frame) -> np.ndarray:
 # ---------------------------------------------------------------- integration converges
 @pytest.fixture(scope="module")
 def convergence_runs():
-    """The paper scenario (short move, ideal encoder) at the default tolerances and ten times tighter."""
+    """The paper scenario (short move, ideal encoder) at the default RK4 step (2 substeps per servo
+    period) and at half of it (4 substeps). The default integrator is fixed-step RK4, which has no
+    tolerances: ``sim.rtol``/``sim.atol`` act only on scipy's integrators."""
     base = sc.resolve(None, {**SHORT, **IDEAL_ENCODER})
-    tight = sc.resolve(
-        None,
-        {
-            **SHORT,
-            **IDEAL_ENCODER,
-            "sim.rtol": base["sim"]["rtol"] / 10,
-            "sim.atol": base["sim"]["atol"] / 10,
-        },
-    )
-    return simulate(base), simulate(tight)
+    assert base["sim"]["integrator"] == "rk4" and base["sim"]["substeps"] == 2
+    finer = sc.resolve(None, {**SHORT, **IDEAL_ENCODER, "sim.substeps": 4})
+    return simulate(base), simulate(finer)
 
 
-def test_tighter_tolerances_do_not_move_the_wafer(convergence_runs):
-    default, tight = convergence_runs
-    assert not default.metrics["diverged"] and not tight.metrics["diverged"]
-    a, b = wafer_path(default.timeseries), wafer_path(tight.timeseries)
+def test_finer_rk4_steps_do_not_move_the_wafer(convergence_runs):
+    default, finer = convergence_runs
+    assert not default.metrics["diverged"] and not finer.metrics["diverged"]
+    a, b = wafer_path(default.timeseries), wafer_path(finer.timeseries)
     assert a.shape == b.shape
     delta = np.max(np.linalg.norm(a - b, axis=1))
-    assert delta < 1e-7, f"wafer path moved by {delta:.3g} m when rtol/atol were tightened tenfold"
+    assert delta < 1e-7, f"wafer path moved by {delta:.3g} m when the RK4 step was halved"
+    # the setting acts: halving the step moves the wafer by ~2e-8 m (RK4's error at 2 substeps), far
+    # above round-off; were sim.substeps ignored, the two runs would be bit-identical
+    assert delta > 1e-10, f"halving the RK4 step moved the wafer by only {delta:.3g} m"
     # the run is not trivial: the wafer travels 0.5 m
     assert np.ptp(a[:, 0]) == pytest.approx(0.5, abs=1e-3)
 

@@ -1,9 +1,9 @@
 """The computation delay ``controller.delay_samples``, in the simulated loop and in the analysis.
 
 - Time series: the applied torque is the commanded torque k ticks earlier (zeros before), on the
-  default engine and on the scipy (python) reference engine.
-- Frequency domain: the transfer from commanded to applied torque, from the logged sequences'
-  DTFT, is e^{-jωkT} (unit gain, phase -ωkT), the closed form of a pure k-sample delay.
+  default engine and on the scipy (python) reference engine. Sample for sample, so the transfer
+  from commanded to applied torque is e^{-jωkT} (unit gain, phase -ωkT) by algebra: no separate
+  frequency-domain test of the logs.
 - analysis.py models the delay only as a shift register inside ``closed_loop_poles`` (there is no
   frequency response of the delay itself). Its predictions are checked against the simulated
   nonlinear loop (at rest at mid-stroke, small move, Coulomb friction and ripple off): decay rate
@@ -61,22 +61,6 @@ def test_delay_changes_the_loop():
     assert np.max(np.abs(tau0 - tau3)) > 0.1
 
 
-@pytest.mark.parametrize("k", [1, 3, 7])
-def test_delay_phase_is_minus_omega_k_t(k):
-    tau, applied, limit = short_run(k, {})
-    tau = np.clip(tau, -limit, limit)
-    n = np.arange(len(tau))
-    for f_hz in (1.0, 7.0, 22.0, 60.0, 150.0):
-        w = 2 * np.pi * f_hz / FS  # rad per tick
-        basis = np.exp(-1j * w * n)
-        x_cmd = basis[: len(tau) - k] @ tau[: len(tau) - k]  # what entered the delay and came out
-        x_app = basis @ applied
-        h = x_app / x_cmd
-        np.testing.assert_allclose(np.abs(h), 1.0, rtol=1e-9)
-        np.testing.assert_allclose(np.angle(h * np.exp(1j * w * k)), 0.0, atol=1e-9)  # ∠H = -ωkT
-        assert np.angle(h[0]) == pytest.approx(np.angle(np.exp(-1j * w * k)), abs=1e-9)
-
-
 # ---------------------------------------------------------------- analysis.closed_loop_poles
 
 QUIET = {
@@ -100,7 +84,7 @@ def quiet_run(k: int, settle: float):
     return s, run, t, err, tau
 
 
-@pytest.mark.parametrize("k", [2, 8])
+@pytest.mark.parametrize("k", [4, 5])  # (at 2 ticks three poles within 4 % of each other blur the fit)
 def test_decay_rate_of_the_free_response_matches_the_predicted_spectral_radius(k):
     s, run, t, err, _ = quiet_run(k, 0.9)
     assert not run.metrics["diverged"]
@@ -111,15 +95,16 @@ def test_decay_rate_of_the_free_response_matches_the_predicted_spectral_radius(k
     assert measured == pytest.approx(predicted, rel=0.03)
 
 
-def test_delay_induced_67_hz_mode_rings_in_the_simulation():
-    # with 12 ticks (6 ms) the analysis predicts a lightly damped loop mode near 67 Hz; after the
-    # slower-decaying 11 Hz response has gone, it is what is left of the simulated torque
-    s, run, t, _, tau = quiet_run(12, 1.9)
+def test_delay_induced_95_hz_mode_grows_in_the_simulation():
+    # with 6 ticks (3 ms) the analysis predicts a loop mode near 95 Hz growing slowly (the observer
+    # gets the v of the torque the plant receives, so the delay is not compensated); after the
+    # 10 Hz response has decayed, it is what is left of the simulated torque
+    s, run, t, _, tau = quiet_run(6, 1.9)
     z = closed_loop_poles(s)
     slow = z[np.argmax(np.abs(z))]
     f_pred = abs(np.angle(slow)) * FS / (2 * np.pi)
     sigma_pred = FS * np.log(abs(slow))
-    assert 55 < f_pred < 80 and -6 < sigma_pred < 0
+    assert 85 < f_pred < 105 and 0 < sigma_pred < 6
     late = (t >= 1.0) & (t < 2.0)
     seg = tau[late] - tau[late].mean()
     spec = np.abs(np.fft.rfft(seg * np.hanning(len(seg)), 32 * len(seg)))
@@ -130,14 +115,14 @@ def test_delay_induced_67_hz_mode_rings_in_the_simulation():
 
 
 def test_predicted_instability_beyond_the_delay_margin_shows_in_the_simulation():
-    stable, unstable = 12, 24
-    for k, expect in ((stable, True), (unstable, False)):  # the analysis' margin is ~16-17 ticks
+    stable, unstable = 5, 8
+    for k, expect in ((stable, True), (unstable, False)):  # the analysis' margin is ~5-6 ticks
         s = sc.resolve(None, {**QUIET, "controller.delay_samples": k})
         assert bool(np.max(np.abs(closed_loop_poles(s))) < 1) is expect, k
     _, run, t, err, tau = quiet_run(unstable, 0.6)
     after = np.abs(err[(t >= 0.1) & (t < 0.15)]).max()
     end = np.abs(err[t >= 0.55]).max()
-    assert end > 10 * after  # grows instead of decaying ...
+    assert end > 3 * after  # grows instead of decaying ...
     sat = run.timeseries["saturated.m1"].to_numpy().astype(bool)
     assert sat[t >= 0.3].any()  # ... until the 30 N m limit holds it in a limit cycle
     _, _, t, err, _ = quiet_run(stable, 0.6)

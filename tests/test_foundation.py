@@ -78,17 +78,27 @@ def test_bad_urdf_is_rejected(tmp_path: Path, old: str, new: str, message: str) 
 
 
 def test_info_json_gives_mass_matrix_and_coefficients(cli) -> None:
+    """Against the closed form of tests/test_model_reference.py (Table I by hand, the Table I wafer):
+    M(θ), the ten eqs. (8)-(9) terms D_ijj = Γ_ijj, D_i12 = 2Γ_i12, the wafer position, the mass."""
+    from test_model_reference import WAFER, ref_coefficients, ref_mass_matrix, ref_wafer_position
+
     out = cli("info", "--json", "--theta", "0.7,-0.9")
     assert out.returncode == 0, out.stderr
     info = json.loads(out.stdout)
-    model = RobotModel.from_urdf()
-    np.testing.assert_allclose(info["mass_matrix"], model.mass_matrix(THETA), rtol=1e-12)
-    assert set(info["coefficients"]) == {
-        "M11", "M12", "M21", "M22", "D111", "D122", "D112", "D211", "D222", "D212",
-    }  # fmt: skip
-    for key in ("urdf", "nq", "theta", "wafer_position", "radial_position", "direction",
-                "total_mass", "payload", "rotor_inertia"):  # fmt: skip
-        assert key in info
+    assert info["theta"] == [0.7, -0.9] and info["nq"] == 2
+    np.testing.assert_allclose(info["mass_matrix"], ref_mass_matrix(THETA, WAFER), rtol=1e-12, atol=1e-15)
+    expected = ref_coefficients(THETA, WAFER)
+    assert set(info["coefficients"]) == set(expected)
+    for key, value in expected.items():
+        assert info["coefficients"][key] == pytest.approx(value, rel=1e-10, abs=1e-14), key
+    assert min(abs(v) for v in expected.values()) > 1e-3  # no term is trivially zero at this θ
+    np.testing.assert_allclose(info["wafer_position"], ref_wafer_position(THETA), rtol=0, atol=1e-14)
+    x, y = ref_wafer_position(THETA)  # L1 = L2: the wafer lies along φ3 = (θ1 + θ2) / 2
+    assert info["radial_position"] == pytest.approx(np.hypot(x, y), rel=1e-12)
+    assert info["direction"] == pytest.approx(np.arctan2(y, x), abs=1e-12)
+    assert info["direction"] == pytest.approx(THETA.sum() / 2, abs=1e-12)
+    assert info["total_mass"] == pytest.approx(2.32 + 1.69 + 2.73 + 0.058, rel=1e-12)  # Table I + wafer
+    assert info["urdf"] == str(BUNDLED_URDF)
     assert info["payload"] == {"mass": 0.058, "inertia": 0.00029}
     assert info["rotor_inertia"] == [1.34e-3, 1.74e-3]
 

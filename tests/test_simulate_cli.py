@@ -204,25 +204,33 @@ def test_bench_reports_the_performance_figures(cli) -> None:
 
 
 def test_payload_from_the_urdf_or_from_the_scenario(cli, tmp_path) -> None:
-    """A payload URDF carries its payload into the plant when plant.payload.use_urdf is set."""
+    """A payload URDF carries its payload into the plant when plant.payload.use_urdf is set, the
+    scenario's payload replaces it otherwise: each plant's mass matrix against the closed form of
+    tests/test_model_reference.py (Table I by hand, payload of the given mass and inertia)."""
+    from test_model_reference import WAFER, ref_mass_matrix
+
     from ddrobot import scenario as sc
     from ddrobot.simulation import build_plant
 
+    heavy = (0.5, 2.5e-3, 0.0)  # kg, kg m², offset m
     urdf = tmp_path / "heavy.urdf"
-    assert (
-        cli(
-            "info", "--payload-mass", "0.5", "--payload-inertia", "2.5e-3", "--write-urdf", str(urdf)
-        ).returncode
-        == 0
-    )
-    theta = np.array([1.2, -1.0])
-    from_urdf = build_plant(sc.resolve({}, {"robot.urdf": str(urdf), "plant.payload.use_urdf": True}))
-    from_scenario = build_plant(sc.resolve({}, {"plant.payload.mass": 0.5, "plant.payload.inertia": 2.5e-3}))
-    replaced = build_plant(sc.resolve({}, {"robot.urdf": str(urdf)}))  # the scenario's 0.058 kg wins
-    default = build_plant(sc.resolve({}))
-    np.testing.assert_allclose(
-        from_urdf.model.mass_matrix(theta), from_scenario.model.mass_matrix(theta), rtol=1e-12
-    )
-    np.testing.assert_allclose(
-        replaced.model.mass_matrix(theta), default.model.mass_matrix(theta), rtol=1e-12
-    )
+    made = cli("info", "--payload-mass", "0.5", "--payload-inertia", "2.5e-3", "--write-urdf", str(urdf))
+    assert made.returncode == 0, made.stderr
+
+    def plant(**overrides):
+        return build_plant(sc.resolve({}, overrides))
+
+    plants = {  # name: (plant, the payload it must carry)
+        "from the URDF": (plant(**{"robot.urdf": str(urdf), "plant.payload.use_urdf": True}), heavy),
+        "from the scenario": (plant(**{"plant.payload.mass": 0.5, "plant.payload.inertia": 2.5e-3}), heavy),
+        "the scenario's over the URDF's": (plant(**{"robot.urdf": str(urdf)}), WAFER),
+        "default": (plant(), WAFER),
+    }
+    for theta in (np.array([1.2, -1.0]), np.array([0.3, -2.9]), np.array([-0.7, -3.6])):
+        for name, (built, payload) in plants.items():
+            np.testing.assert_allclose(built.model.mass_matrix(theta), ref_mass_matrix(theta, payload),
+                                       rtol=1e-12, atol=1e-14, err_msg=name)  # fmt: skip
+        # the payload acts: 0.44 kg more at the wafer adds about 0.06 kg m² to each diagonal term
+        with_urdf, default = (plants[k][0].model.mass_matrix(theta) for k in ("from the URDF", "default"))
+        added = with_urdf - default
+        assert np.all(np.diag(added) > 0.03), added

@@ -8,6 +8,7 @@ mutable state: ``state = block.reset(...)``, ``y = block.step(state, ...)``, ``Y
 
 from .discretize import DiscreteSystem, LTIState, bilinear, bilinear_tf, connect
 from .dob import DisturbanceObserver
+from .feedforward import ComplianceFeedforward
 from .filters import LowPassFilter, NotchFilter, NumericalDerivative
 from .motion import Dynamics, Gains, MotionController, MotionOutput, MotionState
 from .observer import ObserverOutput, StateObserver
@@ -16,6 +17,7 @@ from .velocity import FEEDBACK_VARIANTS, VelocityEstimates, VelocityEstimator
 
 __all__ = [
     "FEEDBACK_VARIANTS",
+    "ComplianceFeedforward",
     "ControlOutput",
     "DiscreteSystem",
     "DisturbanceObserver",

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -37,19 +38,23 @@ class ControlOutput(NamedTuple):
 
 @dataclass(eq=False)
 class ServoState:
-    """Mutable state of a :class:`ServoController`: estimator and motion-controller states."""
+    """Mutable state of a :class:`ServoController`: estimator and motion-controller states, and
+    the v of the torques computed but not yet applied (``delay_samples`` of them, oldest first)."""
 
     estimator: LTIState
     motion: MotionState
+    in_flight: deque[np.ndarray] = field(default_factory=deque)
 
 
 @dataclass(frozen=True, eq=False)
 class ServoController:
     """Encoder angle in, torque out: the per-tick composition of Fig. 2.
 
-    Each tick the estimators see the encoder angle and v of the previous tick (kept in the
-    motion state, like the disturbance observer's input), then the motion controller computes
-    the torque from the selected feedback velocity.
+    Each tick the estimators see the encoder angle and the v of the torque that acted on the
+    plant over the last period (kept in the motion state, like the disturbance observer's input),
+    then the motion controller computes the torque from the selected feedback velocity. With a
+    computation delay of d periods the torque computed at tick k reaches the plant at tick k + d,
+    so the observers get the v of tick k − 1 − d: a drive knows its own delay.
 
     Parameters
     ----------
@@ -57,12 +62,21 @@ class ServoController:
         Velocity estimators and the selected feedback variant.
     motion : MotionController
         Computed-torque controller (with its optional disturbance observer).
+    delay_samples : int
+        Computation delay between a torque's computation and its application, servo periods (≥ 0).
     """
 
     estimator: VelocityEstimator
     motion: MotionController
+    delay_samples: int = 0
 
     def __post_init__(self) -> None:
+        if isinstance(self.delay_samples, bool) or not isinstance(self.delay_samples, int) or (
+            self.delay_samples < 0
+        ):
+            raise ValueError(
+                f"ServoController: delay_samples = {self.delay_samples!r} must be a whole number ≥ 0"
+            )
         dob = self.motion.dob
         if dob is not None and dob.dt != self.estimator.dt:
             raise ValueError(
@@ -78,7 +92,8 @@ class ServoController:
     def reset(self, theta0: ArrayLike) -> ServoState:
         """Fresh state at rest at encoder angle ``theta0`` (rad, one per motor)."""
         theta0 = np.atleast_1d(np.asarray(theta0, dtype=float))
-        return ServoState(self.estimator.reset(theta0), self.motion.reset(np.zeros_like(theta0)))
+        in_flight = deque(np.zeros_like(theta0) for _ in range(self.delay_samples))
+        return ServoState(self.estimator.reset(theta0), self.motion.reset(np.zeros_like(theta0)), in_flight)
 
     def step(
         self,
@@ -90,6 +105,9 @@ class ServoController:
     ) -> ControlOutput:
         """One servo tick from the encoder angle ``theta`` (rad) and the reference angle (rad),
         velocity (rad/s) and acceleration (rad/s²); arrays of shape (n,)."""
+        if self.delay_samples:  # v_prev becomes the v of the torque applied over the last period
+            state.in_flight.append(state.motion.v_prev)
+            state.motion.v_prev = state.in_flight.popleft()
         velocity = self.estimator.step(state.estimator, theta, state.motion.v_prev)
         out = self.motion.step(state.motion, theta, velocity.feedback, theta_r, dtheta_r, ddtheta_r)
         return ControlOutput(out.tau, out.v, out.d_hat, out.saturated, velocity)

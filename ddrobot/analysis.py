@@ -166,7 +166,8 @@ def linear_system(
         return phi, gamma
 
     phi, gamma = zoh(lin["b"])
-    a, b, cmd, reference = _loop(phi, gamma, servo, lin["theta0"], n, scenario["controller"]["delay_samples"])
+    delay = scenario["controller"]["delay_samples"]
+    a, b, cmd, reference = _loop(phi, gamma, servo, lin["theta0"], n, delay)
     load = np.zeros((len(a), n))
     load[: len(y0)] = zoh(b_load)[1]
     link = np.asarray(linear.link_angle(np.arange(len(y0))))
@@ -488,8 +489,10 @@ def _loop(
     dob = [_channel(motion.dob.discrete, i) for i in range(n)] if motion.dob is not None else []
     npl, ne = phi.shape[0], sum(blk[0].shape[0] for blk in blocks)
     nd = sum(blk[0].shape[0] for blk in dob)
-    # state X = [plant, estimators, DOBs, v_prev, torque delay line]
-    sizes = [npl, ne, nd, n, n * delay]
+    # state X = [plant, estimators, DOBs, v_prev, torque delay line, v delay line]; the estimators
+    # and the DOB get the v of the torque that acted over the last period (ServoController)
+    aligned = servo.delay_samples  # the estimators get the v of tick k − 1 − aligned
+    sizes = [npl, ne, nd, n, n * delay, n * aligned]
     offs = np.cumsum([0, *sizes])
     total = int(offs[-1])
     sl = [slice(int(offs[i]), int(offs[i + 1])) for i in range(len(sizes))]
@@ -497,7 +500,15 @@ def _loop(
     l_theta = np.zeros((n, total))
     l_theta[:, sl[0]] = np.eye(n, npl)
     l_vprev = np.zeros((n, total))
-    l_vprev[:, sl[3]] = np.eye(n)
+    if aligned:
+        l_vprev[:, sl[5].stop - n : sl[5].stop] = np.eye(n)  # v of tick k − 1 − d
+        v_line = sl[5]
+        big[v_line.start : v_line.start + n, sl[3]] += np.eye(n)
+        for j in range(1, aligned):
+            big[v_line.start + j * n : v_line.start + (j + 1) * n,
+                v_line.start + (j - 1) * n : v_line.start + j * n] += np.eye(n)  # fmt: skip
+    else:
+        l_vprev[:, sl[3]] = np.eye(n)
     l_s = np.zeros((n, total))
     l_d = np.zeros((n, total))
     eo = int(offs[1])

@@ -50,6 +50,7 @@ def plant_kernel(plant: Plant) -> PlantKernel:
     params = np.zeros(k.PLANT_MOTOR + k.PLANT_ROWS * n)
     rows = params[k.PLANT_MOTOR :].reshape(k.PLANT_ROWS, n)
     params[k.P_N_MECH], params[k.P_LAG], params[k.P_SMOOTHING] = plant.n_mech, p.current_lag_s, 1.0
+    params[k.P_PROXIMAL] = float(plant.rotor_model is not None)
     rows[k.M_ROTOR] = _per_motor(plant.rotor_inertia, n)
     rows[k.M_LIMIT] = np.inf if p.torque_limit is None else _per_motor(p.torque_limit, n)
     if flex is not None:
@@ -65,7 +66,9 @@ def plant_kernel(plant: Plant) -> PlantKernel:
         params[k.P_LOAD], params[k.P_LOAD_START], params[k.P_LOAD_W] = 1.0, ld.start_s, ld.sine_frequency
         rows[k.M_LOAD_STEP] = _per_motor(ld.step, n)
         rows[k.M_LOAD_SINE] = 0.0 if ld.sine_amplitude is None else _per_motor(ld.sine_amplitude, n)
-    return PlantKernel(tree_of(plant.link_model), params)
+    tree = tree_of(plant.link_model)
+    rotor_tree = tree if plant.rotor_model is None else tree_of(plant.rotor_model)
+    return PlantKernel(tree, params, rotor_tree)
 
 
 def servo_kernel(servo: ServoController, n: int) -> ServoKernel:

@@ -382,8 +382,8 @@ def _mass_and_bias_at(
 # Plant parameters, one float array (few arrays per call: see the module docstring).
 # Scalars first, then rows of one value per motor starting at PLANT_MOTOR.
 P_FLEXIBLE, P_N_MECH, P_FRICTION, P_SMOOTHING, P_RIPPLE, P_CYCLES = range(6)
-P_LOAD, P_LOAD_START, P_LOAD_W, P_LAG = range(6, 10)
-PLANT_MOTOR = 10
+P_LOAD, P_LOAD_START, P_LOAD_W, P_LAG, P_PROXIMAL = range(6, 11)
+PLANT_MOTOR = 11
 M_STIFFNESS, M_DAMPING, M_ROTOR, M_COULOMB, M_VISCOUS, M_RIPPLE, M_LOAD_STEP, M_LOAD_SINE, M_LIMIT = range(9)
 PLANT_ROWS = 9
 # Servo gains, one float array of rows per motor; servo integers.
@@ -396,7 +396,8 @@ class PlantKernel(NamedTuple):
 
     ``params`` holds, at the ``P_*`` indices, flexible (1/0), the number of mechanical states,
     friction (1/0), the tanh smoothing (rad/s), ripple (1/0) and its cycles per rev, load (1/0),
-    its start (s) and sine frequency (rad/s), the current-loop lag (s, 0 = none); then from
+    its start (s) and sine frequency (rad/s), the current-loop lag (s, 0 = none), proximal bodies on
+    the encoder side (1/0: ``rotor_tree`` is the encoder side's dynamics); then from
     ``PLANT_MOTOR`` one row of n values per ``M_*`` index: spring stiffness (N m/rad), damping
     (N m s/rad), rotor inertia (kg m²), Coulomb (N m) and viscous (N m s/rad) friction, ripple
     amplitude (N m), load step and sine amplitude (N m), torque limit (N m, inf = none).
@@ -404,6 +405,7 @@ class PlantKernel(NamedTuple):
 
     tree: Tree  # link side (flexible) or the whole arm with rotors (rigid)
     params: np.ndarray
+    rotor_tree: Tree  # encoder side with proximal bodies (used when params[P_PROXIMAL] = 1)
 
 
 class ServoKernel(NamedTuple):
@@ -465,6 +467,7 @@ class Scratch(NamedTuple):
     force: np.ndarray  # (n,)
     acc: np.ndarray  # (n,)
     nle: np.ndarray  # (n,)
+    rotor_force: np.ndarray  # (n,)
     dob_out: np.ndarray  # (n, 2)
     body: np.ndarray  # Work.body
     column: np.ndarray  # Work.column
@@ -475,18 +478,19 @@ class Scratch(NamedTuple):
 def _scratch(tree: Tree) -> Scratch:
     n = tree.motor.shape[0]
     w = workspace(tree)
-    return Scratch(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n),
+    return Scratch(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
                    np.zeros((n, 2)), w.body, w.column, w.vectors)  # fmt: skip
 
 
 @nb.njit(**HOT)
 def plant_rhs(
-    tree: Tree, params: np.ndarray, t: float, y: np.ndarray, command: np.ndarray, dy: np.ndarray,
-    sc: Scratch,
-) -> None:  # fmt: skip
+    pk: PlantKernel, t: float, y: np.ndarray, command: np.ndarray, dy: np.ndarray, sc: Scratch
+) -> None:
     """dy/dt of the plant (as Plant.rhs) with the clipped torque command (N m) held."""
+    tree, params = pk.tree, pk.params
     n = len(command)
     flexible = params[P_FLEXIBLE] > 0
+    proximal = params[P_PROXIMAL] > 0
     n_mech = int(params[P_N_MECH])
     lag = params[P_LAG]
     vel0 = 2 * n if flexible else n  # rotor velocity
@@ -510,10 +514,22 @@ def plant_rhs(
         if flexible:
             k, c = _motor(params, M_STIFFNESS, n, i), _motor(params, M_DAMPING, n, i)
             spring = k * y[i] - k * y[n + i] + c * y[2 * n + i] - c * y[3 * n + i]
-            dy[2 * n + i] = (tau - spring) / _motor(params, M_ROTOR, n, i)
+            if proximal:
+                sc.rotor_force[i] = tau - spring
+            else:
+                dy[2 * n + i] = (tau - spring) / _motor(params, M_ROTOR, n, i)
             force[i] = spring + load
         else:
             force[i] = tau + load
+    if proximal:  # the encoder side's own dynamics: M_r(θ_r) θ̈_r + h_r = τ − spring
+        rf = sc.rotor_force
+        _mass_and_bias_at(pk.rotor_tree, y, 0, y, 2 * n, True, sc.mass, sc.nle, sc.body, sc.column,
+                          sc.vectors)  # fmt: skip
+        for i in range(n):
+            rf[i] -= sc.nle[i]
+        _solve(sc.mass, rf, sc.acc, sc.lu)
+        for i in range(n):
+            dy[2 * n + i] = sc.acc[i]
     if flexible:
         _mass_and_bias_at(tree, y, n, y, 3 * n, True, sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
     else:
@@ -535,8 +551,8 @@ def plant_rhs(
 
 @nb.njit(**HOT)
 def rk4_step(
-    tree: Tree, params: np.ndarray, t: float, y: np.ndarray, command: np.ndarray, dt: float,
-    substeps: int, stages: np.ndarray, sc: Scratch,
+    pk: PlantKernel, t: float, y: np.ndarray, command: np.ndarray, dt: float, substeps: int,
+    stages: np.ndarray, sc: Scratch,
 ) -> None:  # fmt: skip
     """Advance y in place over [t, t + dt] by ``substeps`` classical RK4 steps (Stepper "rk4").
 
@@ -548,16 +564,16 @@ def rk4_step(
     for s in range(substeps):
         ts = t + s * h
         if s > 0:
-            plant_rhs(tree, params, ts, y, command, k1, sc)
+            plant_rhs(pk, ts, y, command, k1, sc)
         for j in range(ns):
             tmp[j] = y[j] + 0.5 * h * k1[j]
-        plant_rhs(tree, params, ts + 0.5 * h, tmp, command, k2, sc)
+        plant_rhs(pk, ts + 0.5 * h, tmp, command, k2, sc)
         for j in range(ns):
             tmp[j] = y[j] + 0.5 * h * k2[j]
-        plant_rhs(tree, params, ts + 0.5 * h, tmp, command, k3, sc)
+        plant_rhs(pk, ts + 0.5 * h, tmp, command, k3, sc)
         for j in range(ns):
             tmp[j] = y[j] + h * k3[j]
-        plant_rhs(tree, params, ts + h, tmp, command, k4, sc)
+        plant_rhs(pk, ts + h, tmp, command, k4, sc)
         for j in range(ns):
             y[j] = y[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
@@ -653,7 +669,7 @@ def servo_step(
 
 @nb.njit(cache=True)
 def run_ticks(
-    k0: int, k1: int, dt: float, substeps: int, delay: int, pk: PlantKernel, sk: ServoKernel,
+    k0: int, k1: int, dt: float, substeps: int, delay: int, aligned: int, pk: PlantKernel, sk: ServoKernel,
     encoder: np.ndarray, noise: np.ndarray, ref: np.ndarray, y: np.ndarray, est: np.ndarray,
     dob: np.ndarray, signals: np.ndarray, pending: np.ndarray, rules: np.ndarray, log: np.ndarray,
     saturated_log: np.ndarray,
@@ -662,8 +678,10 @@ def run_ticks(
 
     ``encoder``: resolution (rad, 0 = ideal), noise (counts); ``noise`` (N, n) standard-normal
     draws; ``ref`` (3, N, n) reference angle, velocity, acceleration; ``signals`` (5, n) the servo
-    signals (row 0 carries v from tick to tick); ``pending`` (delay + 1, n) the computation delay
-    ring; ``rules``: max rotor velocity (rad/s), max twist (rad), stop on saturation (1/0).
+    signals; ``pending`` (2, delay + 1, n) the computation delay rings of the torque commands and of
+    their v; the estimators get the v of tick k − 1 − ``aligned`` (``aligned`` = ``delay``: of the
+    torque that acted over the last period; 0: of the last command, a delay the servo ignores);
+    ``rules``: max rotor velocity (rad/s), max twist (rad), stop on saturation (1/0).
     Status: CONTINUE, FINISHED (the last tick of ``ref`` logged), SATURATED (stopped at the first
     clipped torque), DIVERGED (non-finite state, rotor too fast or twist too large).
     """
@@ -694,15 +712,19 @@ def run_ticks(
                 theta[i] = np.rint(counts) * resolution
             else:
                 theta[i] = y[i]
+        slot = k % (delay + 1)  # the computation delay: rings of delay + 1 commands and their v
+        seen = (k + delay - aligned) % (delay + 1)  # v of tick k − 1 − aligned
+        for i in range(n):  # aligned = delay: the estimators see v of the torque applied last period
+            signals[0, i] = pending[1, seen, i] if k > aligned else 0.0
         servo_step(sk, est, dob, theta, ref, k, out, signals, sat, sc)
-        slot = k % (delay + 1)  # the computation delay: a ring of delay + 1 commands
         for i in range(n):
-            pending[slot, i] = signals[1, i]
+            pending[0, slot, i] = signals[1, i]
+            pending[1, slot, i] = signals[0, i]
         out_slot = (k + 1) % (delay + 1)
         for i in range(n):
             limit = _motor(params, M_LIMIT, n, i)
-            tau[i] = min(max(pending[out_slot, i], -limit), limit) if k >= delay else 0.0
-        plant_rhs(tree, params, t, y, tau, dy, sc)
+            tau[i] = min(max(pending[0, out_slot, i], -limit), limit) if k >= delay else 0.0
+        plant_rhs(pk, t, y, tau, dy, sc)
         for i in range(n):
             log[0, k, i] = y[i]
             log[1, k, i] = y[vel0 + i]
@@ -725,7 +747,7 @@ def run_ticks(
             for i in range(n):
                 if sat[i]:
                     return k + 1 - k0, SATURATED, t
-        rk4_step(tree, params, t, y, tau, dt, substeps, stages, sc)
+        rk4_step(pk, t, y, tau, dt, substeps, stages, sc)
         bad = False
         for j in range(ns):
             bad = bad or not np.isfinite(y[j])

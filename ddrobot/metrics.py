@@ -145,7 +145,9 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
     Parameters
     ----------
     log : dict
-        ``t``, ``theta_ref``, ``theta_rotor``, ``dtheta_rotor``, ``velocity_<estimate>``, ``tau``,
+        ``t``, ``theta_ref`` (the move's link reference), ``theta_ref_rotor`` (optional: the rotor
+        reference the encoder loop tracked, with compliance feedforward), ``theta_rotor``,
+        ``dtheta_rotor``, ``velocity_<estimate>``, ``tau``,
         ``saturated``, ``twist``, ``wafer_distance`` (m, to the target), ``wafer_error`` (m, to the
         reference) and ``wafer_acc`` (m/s²), as the simulation loop logs them; with ``theta_link``
         the link-side metrics, with ``wafer_ref_x``/``wafer_ref_y`` the reference's acceleration.
@@ -155,7 +157,7 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
         Friction coefficient μ between wafer and end effector.
     """
     t = log["t"]
-    err = log["theta_ref"] - log["theta_rotor"]
+    err = log.get("theta_ref_rotor", log["theta_ref"]) - log["theta_rotor"]  # what the encoder loop tracks
     distance = log["wafer_distance"]
     settle = entry_time(t, distance, SETTLE_BAND_M, move_end_s)
     move_settle = entry_time(t, distance, MOVE_AND_SETTLE_BAND_M, float(t[0]))

@@ -54,6 +54,8 @@ class ModelSpec:
     tool_frame: str
     mass_scale: float
     package_dirs: tuple[str, ...]
+    part: str = "all"  # "all", or one side of a distal spring: "proximal" or "distal"
+    distal_fraction: float = 1.0  # share of the tool's own body beyond a distal spring
 
 
 class RobotModel:
@@ -85,17 +87,18 @@ class RobotModel:
         if not model.existFrame(spec.tool_frame):
             raise InputError(f"tool_frame: the URDF has no frame {spec.tool_frame!r}")
         self.nq = model.nq
-        if spec.mass_scale != 1.0 or spec.payload is not None:
+        if spec.mass_scale != 1.0 or spec.payload is not None or spec.part != "all":
             tool_link = find_link(root, spec.tool_frame)
             original = link_inertial(tool_link)
             replace_link_inertia(model, spec.tool_frame, original, None)
+            beyond = _subtree(model, model.frames[model.getFrameId(spec.tool_frame)].parentJoint)
             for j in range(1, model.njoints):
+                scale = spec.mass_scale * _share(spec.part, spec.distal_fraction, j in beyond)
                 body = model.inertias[j]
-                model.inertias[j] = pin.Inertia(
-                    spec.mass_scale * body.mass, body.lever, spec.mass_scale * body.inertia
-                )
+                model.inertias[j] = pin.Inertia(scale * body.mass, body.lever, scale * body.inertia)
             carried = spec.payload.as_inertial() if spec.payload is not None else original
-            replace_link_inertia(model, spec.tool_frame, None, carried)
+            if spec.part != "proximal":  # the payload is beyond a distal spring
+                replace_link_inertia(model, spec.tool_frame, None, carried)
         self.pin_model = model
         self._data = model.createData()
         self._tool_id = model.getFrameId(spec.tool_frame)
@@ -197,6 +200,22 @@ class RobotModel:
     def without_rotors(self) -> RobotModel:
         """The same arm with zero rotor inertia: the link side of a flexible drive."""
         return RobotModel.from_spec(dataclasses.replace(self.spec, rotor_inertia=(0.0,) * self.nq))
+
+    def part(self, part: str, distal_fraction: float) -> RobotModel:
+        """One side of a spring beyond the arm (the ``distal`` reading of the interfering mode).
+
+        ``"distal"``: the payload and ``distal_fraction`` of the own bodies of the tool's joint and
+        the joints beyond it, no rotors; ``"proximal"``: everything else, rotors included. Mass
+        matrices add over bodies, so the two sides' M(θ) add up to this model's.
+        """
+        if part not in ("proximal", "distal"):
+            raise InputError(f"part: {part!r} is not allowed; 'proximal' or 'distal'")
+        if not 0.0 < distal_fraction <= 1.0:
+            raise InputError(f"plant.flex.distal_fraction: {distal_fraction!r} is not allowed; > 0 and ≤ 1")
+        rotors = self.spec.rotor_inertia if part == "proximal" else (0.0,) * self.nq
+        return RobotModel.from_spec(dataclasses.replace(
+            self.spec, part=part, distal_fraction=float(distal_fraction), rotor_inertia=rotors
+        ))  # fmt: skip
 
     def _radial_arm(self) -> RadialArm:
         model = self.pin_model
@@ -314,6 +333,26 @@ class RobotModel:
     def inverse_kinematics(self, r: float, direction: float = 0.0) -> np.ndarray:
         """Motor angles θ (rad) on the robot's branch for radial position r (m) and direction (rad)."""
         return self.arm.inverse(float(r), float(direction))
+
+
+def _subtree(pm: pin.Model, first: int) -> set[int]:
+    """Joint ``first`` and every joint beyond it."""
+    out = set()
+    for j in range(first, pm.njoints):
+        k = j
+        while k > first:
+            k = pm.parents[k]
+        if k == first:
+            out.add(j)
+    return out
+
+
+def _share(part: str, distal_fraction: float, beyond: bool) -> float:
+    """The factor on a body's own inertia in one side of a distal split (1 for the whole arm)."""
+    if part == "all":
+        return 1.0
+    distal = distal_fraction if beyond else 0.0
+    return distal if part == "distal" else 1.0 - distal
 
 
 @functools.lru_cache(maxsize=64)

@@ -4,6 +4,9 @@ A rigid arm (a RobotModel, possibly with parameters the controller's model lacks
 augmented by a flexible drive per motor, with rotor-side friction and torque ripple, a load-torque
 disturbance on the link side, motor torque limits and an optional first-order current-loop lag.
 
+With ``distal`` (the ``distal`` reading of the interfering mode, :mod:`ddrobot.flex`) the encoder
+side is the rotors with the arm, and the link side the wafer and a share of the end effector.
+
 State vector y (n motors): rigid ``[θ, θ̇]``; flexible ``[θ_rotor, θ_link, θ̇_rotor, θ̇_link]``;
 with a current-loop lag the applied motor torque is appended. Units: rad, rad/s, N m.
 """
@@ -15,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ddrobot.errors import InputError
-from ddrobot.flex import FlexibleDrive, free_modes, locked_rotor_modes
+from ddrobot.flex import FlexibleDrive, free_modes, locked_rotor_modes, sides
 from ddrobot.model import RobotModel
 
 __all__ = ["Friction", "LoadDisturbance", "Plant", "PlantParams", "Ripple"]
@@ -86,16 +89,24 @@ class Plant:
         Spring-damper between each rotor and the link side; None for a rigid drive.
     params : PlantParams
         Friction, ripple, load, torque limit, current-loop lag.
+    distal : float, optional
+        With ``flex``: None for the ``drive`` reading (the springs between the rotors and the whole
+        arm); a share of the end effector for the ``distal`` reading (the springs between the arm,
+        rotors included, and that share with the payload: :func:`ddrobot.flex.sides`).
     """
 
     model: RobotModel
     flex: FlexibleDrive | None = None
     params: PlantParams = field(default_factory=PlantParams)
+    distal: float | None = None
 
     def __post_init__(self) -> None:
         n = self.model.nq
         self.n = n
-        self.link_model = self.model.without_rotors() if self.flex is not None else self.model
+        # the encoder side: None for the rotors alone, else a model of rotors + proximal bodies
+        self.rotor_model, self.link_model = (
+            sides(self.model, self.distal) if self.flex is not None else (None, self.model)
+        )
         self.rotor_inertia = self.model.rotor_inertia
         if self.flex is not None and np.any(self.rotor_inertia <= 0):
             raise InputError("plant.flex: a flexible drive needs rotor inertias > 0 (robot.rotor_inertia)")
@@ -172,7 +183,11 @@ class Plant:
                 tau = tau - p.friction.torque(y[2 * n : 3 * n])
             m, nle = self.link_model.dynamics(y[n : 2 * n], y[3 * n : 4 * n])
             dy[: 2 * n] = y[2 * n : 4 * n]
-            dy[2 * n : 3 * n] = (tau - spring) / self.rotor_inertia
+            if self.rotor_model is None:
+                dy[2 * n : 3 * n] = (tau - spring) / self.rotor_inertia
+            else:
+                m_r, nle_r = self.rotor_model.dynamics(theta_r, y[2 * n : 3 * n])
+                dy[2 * n : 3 * n] = _solve(m_r, tau - spring - nle_r)
             dy[3 * n : 4 * n] = _solve(m, (spring + load if p.load is not None else spring) - nle)
         if p.current_lag_s > 0:
             dy[self.n_mech :] = (command - y[self.n_mech :]) / p.current_lag_s
@@ -186,7 +201,15 @@ class Plant:
         w_r, w_l = self.rotor_velocity(y), self.link_velocity(y)
         twist = self.rotor_angle(y) - self.link_angle(y)
         link = 0.5 * float(w_l @ self.link_model.mass_matrix(self.link_angle(y)) @ w_l)
-        return link + 0.5 * float(self.rotor_inertia @ w_r**2) + 0.5 * float(self.flex.stiffness @ twist**2)
+        rotor = 0.5 * float(w_r @ self.rotor_mass(self.rotor_angle(y)) @ w_r)
+        return link + rotor + 0.5 * float(self.flex.stiffness @ twist**2)
+
+    def rotor_mass(self, theta: np.ndarray) -> np.ndarray:
+        """Mass matrix of the encoder side at rotor angles θ (rad), kg m²: diag(J_rotor), or the
+        rotors with the proximal bodies."""
+        if self.rotor_model is None:
+            return np.diag(self.rotor_inertia)
+        return self.rotor_model.mass_matrix(theta)
 
     def natural_frequencies(self, theta: np.ndarray) -> dict[str, list[float]]:
         """Linearized natural frequencies (Hz) at rest at θ (rad).
@@ -200,7 +223,7 @@ class Plant:
         hz = 1 / (2 * np.pi)
         return {
             "locked_rotor": (hz * locked_rotor_modes(m, self.flex.stiffness)).tolist(),
-            "free": (hz * free_modes(self.rotor_inertia, m, self.flex.stiffness)).tolist(),
+            "free": (hz * free_modes(self.rotor_mass(theta), m, self.flex.stiffness)).tolist(),
         }
 
     def linearize(self, theta: np.ndarray, eps: float = 1e-6) -> np.ndarray:

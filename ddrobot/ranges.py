@@ -113,6 +113,8 @@ RANGES: dict[str, Range] = {
     "plant.flex.frequency_hz": _pos("Hz"),
     "plant.flex.damping": Range("", low=0.0, high=1.0, note="damping ratio; 0 = undamped"),
     "plant.flex.stiffness": _pos("N m/rad", "[] = derived from frequency_hz"),
+    "plant.flex.distal_fraction": Range("", low=0.0, high=1.0, low_open=True, high_open=False,
+                                        note="share of the end effector beyond the distal spring"),
     "plant.friction.coulomb": _nonneg("N m", "0 = off"),
     "plant.friction.viscous": _nonneg("N m s/rad", "0 = off"),
     "plant.friction.smoothing": _pos("rad/s"),
@@ -144,6 +146,10 @@ RANGES: dict[str, Range] = {
     "controller.filter.damping": _pos("", "damping ratio"),
     "controller.notch.center_hz": _pos("Hz"),
     "controller.notch.width_hz": _pos("Hz", "-3 dB width"),
+    "controller.feedforward.compliance_s2": _nonneg("s²", "expected twist per unit acceleration; 0 = off"),
+    "controller.feedforward.frequency_hz": _pos("Hz", "the controller's estimate of the interfering mode"),
+    "controller.feedforward.distal_fraction": Range("", low=0.0, high=1.0, low_open=True, high_open=False,
+                                                    note="as plant.flex.distal_fraction"),
     "trajectory.duration_s": _pos("s"),
     "trajectory.settle_s": _nonneg("s", "0 = end at the end of the move"),
     "trajectory.direction": Range("rad"),
@@ -162,7 +168,7 @@ RANGES: dict[str, Range] = {
 PER_MOTOR = (
     "robot.rotor_inertia", "plant.flex.stiffness", "plant.friction.coulomb", "plant.friction.viscous",
     "plant.ripple.amplitude", "plant.disturbance.load_torque", "plant.disturbance.sine_amplitude",
-    "plant.torque_limit",
+    "plant.torque_limit", "controller.feedforward.compliance_s2",
 )  # fmt: skip
 # Radii are checked against the workspace of the arm (see check_workspace), not a fixed range.
 RADII = ("trajectory.r_start", "trajectory.r_end", "trajectory.radius")
@@ -245,6 +251,24 @@ def _check_dependent(s: dict[str, Any]) -> None:
     if stiffness and len(stiffness) != motors:
         raise InputError(
             f"plant.flex.stiffness: {stiffness!r} is not allowed; [] or {motors} values (one per motor)"
+        )
+    from ddrobot.flex import READINGS
+
+    for key in ("plant.flex.reading", "controller.feedforward.reading"):
+        if _lookup(s, key)[1] not in READINGS:
+            raise InputError(
+                f"{key}: {_lookup(s, key)[1]!r} is not allowed; use one of {', '.join(READINGS)}"
+            )
+    ff = s["controller"]["feedforward"]
+    if len(ff["compliance_s2"]) != motors:
+        raise InputError(
+            f"controller.feedforward.compliance_s2: {ff['compliance_s2']!r} is not allowed; {motors} values "
+            "(one per motor) or one number for all"
+        )
+    if ff["from_model"] and any(ff["compliance_s2"]):
+        raise InputError(
+            f"controller.feedforward.compliance_s2: {ff['compliance_s2']!r} is not allowed with "
+            "controller.feedforward.from_model = true; give the compliance or have it computed, not both"
         )
     for mass_key, inertia_key in (
         ("plant.payload.mass", "plant.payload.inertia"),

@@ -53,7 +53,11 @@ DEFAULTS: dict[str, Any] = {
         "mass_scale": 1.0,  # the truth: Table I links as they are
         # kg, kg m², m; replaces the URDF's wafer link unless use_urdf (then the URDF's own is kept)
         "payload": {"mass": 0.058, "inertia": 0.29e-3, "offset": 0.0, "use_urdf": False},
-        "flex": {"enabled": True, "frequency_hz": 22.0, "damping": 0.02, "stiffness": []},
+        # the springs are the drive's as built (the URDF's wafer, mass_scale 1): a payload moves the
+        # modes; reading: "drive" (locked-rotor mode) or "distal" (lowest mode the encoder sees:
+        # the wafer and distal_fraction of the end effector on a spring beyond a stiff drive)
+        "flex": {"enabled": True, "frequency_hz": 22.0, "damping": 0.02, "stiffness": [], "reading": "drive",
+                 "distal_fraction": 0.24},
         "friction": {"coulomb": [0.3, 0.3], "viscous": [0.05, 0.05], "smoothing": 0.05},
         "ripple": {"amplitude": [0.05, 0.05], "cycles_per_rev": 36.0},
         "disturbance": {
@@ -74,9 +78,16 @@ DEFAULTS: dict[str, Any] = {
         "model": {"payload_mass": 0.0, "payload_inertia": 0.0, "mass_scale": 0.85},
         "pd": {"bandwidth_hz": 8.0, "damping": 1.0},
         "dob": {"bandwidth_hz": 5.0},
-        "observer": {"bandwidth_hz": 40.0, "damping": 0.7},
+        # delay_aligned: the observers get the v of the torque the plant receives (a drive knows its
+        # computation delay); false: the v of the last command, as if the delay were unknown
+        "observer": {"bandwidth_hz": 40.0, "damping": 0.7, "delay_aligned": True},
         "filter": {"cutoff_hz": 20.0, "damping": 0.7},
         "notch": {"center_hz": 330.0, "width_hz": 150.0},  # at the motor-side resonance
+        # compliance feedforward θr + C θ̈r on the rotor reference: C per motor (s², 0 = off), or
+        # from the controller's model with a spring set by its estimate of the mode (frequency_hz)
+        # where it reads the spring (reading, as plant.flex.reading)
+        "feedforward": {"compliance_s2": [0.0, 0.0], "from_model": False, "frequency_hz": 22.0,
+                        "reading": "drive", "distal_fraction": 0.24},
     },
     "trajectory": {
         "kind": "radial",

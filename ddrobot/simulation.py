@@ -9,6 +9,7 @@ method, scipy's adaptive integrators included: the reference).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -18,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from controllers import (
+    ComplianceFeedforward,
     DisturbanceObserver,
     Gains,
     LowPassFilter,
@@ -31,7 +33,7 @@ from ddrobot import fast_loop as fl
 from ddrobot import kernels
 from ddrobot.errors import InputError
 from ddrobot.fast_dynamics import UnsupportedModel
-from ddrobot.flex import FlexibleDrive
+from ddrobot.flex import FlexibleDrive, sides
 from ddrobot.integrate import IntegrationError, Stepper
 from ddrobot.kinematics import MID_STROKE_RADIUS, wafer_motion
 from ddrobot.metrics import ESTIMATES, compute_metrics
@@ -48,6 +50,7 @@ __all__ = [
     "LoopResult",
     "RunResult",
     "StopRules",
+    "build_feedforward",
     "build_plant",
     "build_robot",
     "build_servo",
@@ -58,7 +61,7 @@ __all__ = [
 
 HZ = 2 * np.pi  # rad/s per Hz
 MOTOR_SIGNALS = (
-    "theta_ref", "dtheta_ref", "ddtheta_ref", "theta_rotor", "dtheta_rotor", "theta_link",
+    "theta_ref", "dtheta_ref", "ddtheta_ref", "theta_ref_rotor", "theta_rotor", "dtheta_rotor", "theta_link",
     "dtheta_link", "ddtheta_link", "theta_encoder", *(f"velocity_{e}" for e in ESTIMATES),
     "velocity_feedback", "v", "d_hat", "tau", "tau_applied", "saturated", "twist",
 )  # fmt: skip
@@ -68,10 +71,18 @@ def _payload(mass: float, inertia: float, offset: float = 0.0) -> Payload:
     return Payload(mass=mass, inertia=inertia if mass > 0 else 0.0, offset=offset)
 
 
-def build_robot(scenario: dict[str, Any], *, controller: bool, urdf_xml: str | None = None) -> RobotModel:
-    """The plant's true arm, or (``controller=True``) the controller's deliberately imperfect model."""
+def build_robot(
+    scenario: dict[str, Any], *, controller: bool, urdf_xml: str | None = None, as_built: bool = False
+) -> RobotModel:
+    """The plant's true arm, or (``controller=True``) the controller's deliberately imperfect model.
+
+    ``as_built``: the plant's arm as the URDF describes it (its own wafer, mass_scale 1), which is
+    where the flexible drive's springs are set.
+    """
     robot = scenario["robot"]
-    if controller:
+    if as_built:
+        payload, scale = None, 1.0
+    elif controller:
         cm = scenario["controller"]["model"]
         payload, scale = _payload(cm["payload_mass"], cm["payload_inertia"]), cm["mass_scale"]
     else:
@@ -91,20 +102,16 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
     """The plant (truth) of a resolved scenario."""
     p = scenario["plant"]
     model = build_robot(scenario, controller=False, urdf_xml=urdf_xml)
-    flex = None
+    flex, distal = None, None
     if p["flex"]["enabled"]:
+        distal = p["flex"]["distal_fraction"] if p["flex"]["reading"] == "distal" else None
         if p["flex"]["stiffness"]:
             k = np.asarray(p["flex"]["stiffness"])
             omega = HZ * p["flex"]["frequency_hz"]
             flex = FlexibleDrive(k, (2 * p["flex"]["damping"] / omega) * k)
-        else:
-            link = model.without_rotors()
-            flex = FlexibleDrive.from_frequency(
-                link,
-                link.inverse_kinematics(MID_STROKE_RADIUS, 0.0),
-                HZ * p["flex"]["frequency_hz"],
-                p["flex"]["damping"],
-            )
+        else:  # a property of the drive: set on the robot as built, then payloads move the modes
+            flex = _springs(build_robot(scenario, controller=False, urdf_xml=urdf_xml, as_built=True),
+                            distal, p["flex"]["frequency_hz"], p["flex"]["damping"])  # fmt: skip
     fr, rp, ds = p["friction"], p["ripple"], p["disturbance"]
     if fr["smoothing"] <= 0:
         raise InputError(f"plant.friction.smoothing: {fr['smoothing']} rad/s must be > 0")
@@ -124,7 +131,32 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
         torque_limit=np.array(p["torque_limit"]),
         current_lag_s=p["current_loop_lag_s"],
     )
-    return Plant(model, flex, params)
+    return Plant(model, flex, params, distal)
+
+
+def _springs(model: RobotModel, distal: float | None, frequency_hz: float, damping: float) -> FlexibleDrive:
+    """The springs whose lowest mode (locked-rotor; free for a ``distal`` split) is at
+    ``frequency_hz`` on ``model`` at mid-stroke."""
+    rotor_side, link = sides(model, distal)
+    theta = model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    return FlexibleDrive.from_frequency(link, theta, HZ * frequency_hz, damping, rotor_side)
+
+
+def build_feedforward(scenario: dict[str, Any], model: RobotModel) -> ComplianceFeedforward:
+    """The compliance feedforward of a resolved scenario on the controller's ``model``.
+
+    With ``controller.feedforward.from_model``: C = K̂⁻¹ M̂_link(θ) at mid-stroke, from the
+    controller's model split where ``controller.feedforward.reading`` puts the spring and springs
+    K̂ set by its estimate ``frequency_hz`` of the mode (the rule of ``plant.flex``).
+    """
+    ff = scenario["controller"]["feedforward"]
+    if not ff["from_model"]:
+        return ComplianceFeedforward(np.asarray(ff["compliance_s2"], dtype=float))
+    distal = ff["distal_fraction"] if ff["reading"] == "distal" else None
+    springs = _springs(model, distal, ff["frequency_hz"], 0.0)
+    link = sides(model, distal)[1]
+    theta = model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    return ComplianceFeedforward(link.mass_matrix(theta) / springs.stiffness[:, None])
 
 
 def build_servo(scenario: dict[str, Any], model: RobotModel) -> ServoController:
@@ -140,7 +172,9 @@ def build_servo(scenario: dict[str, Any], model: RobotModel) -> ServoController:
         dob_hz = c["dob"]["bandwidth_hz"]
         dob = DisturbanceObserver(HZ * dob_hz, dt) if dob_hz > 0 else None
         limit = np.array(scenario["plant"]["torque_limit"])
-        return ServoController(estimator, MotionController(model, gains, dob=dob, torque_limit=limit))
+        motion = MotionController(model, gains, dob=dob, torque_limit=limit)
+        aligned = int(c["delay_samples"]) if c["observer"]["delay_aligned"] else 0
+        return ServoController(estimator, motion, delay_samples=aligned)
     except ValueError as exc:
         raise InputError(f"controller: {exc}") from None
 
@@ -204,8 +238,12 @@ def simulate(
     move = build_move(traj)
     n_ticks = int(round((move.duration + settle) / dt)) + 1
     ref = move.sample(np.arange(n_ticks) * dt, plant.model.arm)
+    rotor = build_feedforward(scenario, servo.motion.dynamics).rotor_reference(
+        ref.theta, ref.dtheta, ref.ddtheta, dt
+    )
+    command = dataclasses.replace(ref, theta=rotor[0], dtheta=rotor[1], ddtheta=rotor[2])
     rules = StopRules(sim["max_velocity"], sim["max_twist"], sim["stop_on_saturation"])
-    loop_args = {"plant": plant, "servo": servo, "encoder": encoder, "ref": ref, "dt": dt,
+    loop_args = {"plant": plant, "servo": servo, "encoder": encoder, "ref": command, "dt": dt,
                  "delay": c["delay_samples"], "rules": rules, "progress": progress}  # fmt: skip
     engine = choose_engine(sim)
     if engine == "compiled":
@@ -220,7 +258,7 @@ def simulate(
         loop = _run_loop(**loop_args, stepper=stepper)
     log, n_done = loop.log, loop.ticks
     diverged_at, saturated_at = loop.diverged_at, loop.saturated_at
-    frame, arrays = _timeseries(log, ref, plant, n_done, keep_timeseries)
+    frame, arrays = _timeseries(log, ref, command, plant, n_done, keep_timeseries)
     sim_time = float(arrays["t"][-1])
     metrics = {
         "feedback": c["feedback"],
@@ -306,7 +344,7 @@ def run_compiled_loop(
     dob = np.zeros((n, 3)) if state.motion.dob is None else np.array(state.motion.dob.buffer, order="C")
     signals = np.zeros((5, n))
     signals[0] = state.motion.v_prev
-    pending = np.zeros((delay + 1, n))
+    pending = np.zeros((2, delay + 1, n))
     log = np.full((len(fl.LOGGED), n_ticks, n), np.nan)
     saturated = np.zeros((n_ticks, n), dtype=bool)
     refs = np.ascontiguousarray(np.stack([ref.theta, ref.dtheta, ref.ddtheta]), dtype=float)
@@ -316,7 +354,8 @@ def run_compiled_loop(
     k, status, event = 0, kernels.CONTINUE, 0.0
     while status == kernels.CONTINUE:
         done, status, event = kernels.run_ticks(
-            k, min(k + fl.CHUNK, n_ticks), dt, substeps, delay, pk, sk, sensor, noise, refs, y, est, dob,
+            k, min(k + fl.CHUNK, n_ticks), dt, substeps, delay, servo.delay_samples, pk, sk, sensor, noise,
+            refs, y, est, dob,
             signals, pending, stops, log, saturated,
         )  # fmt: skip
         k += done
@@ -412,12 +451,14 @@ def _progress(total: int, enabled: bool) -> Any:
 
 
 def _timeseries(
-    log: dict[str, np.ndarray], ref: Reference, plant: Plant, n: int, frame: bool = True
+    log: dict[str, np.ndarray], ref: Reference, command: Reference, plant: Plant, n: int, frame: bool = True
 ) -> tuple[pd.DataFrame | None, dict[str, np.ndarray]]:
     """The time series (one row per tick, per-motor columns ``name.m1`` …; None unless ``frame``)
-    and the same signals as arrays ((N,) or (N, n)) for the metrics."""
+    and the same signals as arrays ((N,) or (N, n)) for the metrics. ``ref`` is the move's (link)
+    reference, ``command`` the rotor reference the controller tracked (with compliance feedforward)."""
     log = {k: v[:n] for k, v in log.items()}
     log["theta_ref"], log["dtheta_ref"], log["ddtheta_ref"] = ref.theta[:n], ref.dtheta[:n], ref.ddtheta[:n]
+    log["theta_ref_rotor"] = command.theta[:n]
     log["twist"] = log["theta_rotor"] - log["theta_link"]
     wafer, wafer_vel, wafer_acc = wafer_motion(
         plant.model.arm, log["theta_link"], log["dtheta_link"], log["ddtheta_link"]

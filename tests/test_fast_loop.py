@@ -147,6 +147,10 @@ EQUIVALENCE_CASES = {
         **IDEAL, "controller.feedback": "notch", "plant.friction.coulomb": 0.0, "sim.substeps": 3,
     },
     "saturating raw feedback": {**IDEAL, "controller.feedback": "raw", "plant.torque_limit": [3.0, 2.0]},
+    "distal mode, compliance feedforward, delay": {
+        **IDEAL, "plant.flex.reading": "distal", "controller.feedforward.from_model": True,
+        "controller.feedforward.reading": "distal", "controller.delay_samples": 3,
+    },
 }  # fmt: skip
 
 

@@ -75,7 +75,9 @@ def test_broken_loop_closed_by_python_control_has_the_loop_poles(feedback: str, 
 
 
 def test_delay_margin_predicts_where_the_delayed_loop_goes_unstable() -> None:
-    scenario = sc.load()
+    # the margin is that of a delay the servo does not know (its observers fed the last command's
+    # v); a known, aligned delay also delays the observers' input (tests/test_indep_delay.py)
+    scenario = sc.load(None, {"controller.observer.delay_aligned": False})
     a, b, c, dt = linear_loop(scenario)
     f = np.logspace(-1, np.log10(999.9), 3000)
     margin_ms = min(loop_margins(loop_response(a, b, c, dt, m, f), f, dt)["delay_ms"] for m in (0, 1))

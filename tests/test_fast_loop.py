@@ -198,9 +198,15 @@ def test_compiled_engine_refuses_scipy_integrators() -> None:
         simulate(sc.resolve(sc.load(), {**SHORT, "sim.engine": "compiled", "sim.integrator": "ode:dop853"}))
 
 
-def test_a_batch_of_eight_equals_eight_single_runs() -> None:
-    """Sweep batches share a worker's models; each case's row is that of its single run."""
-    from ddrobot.sweep import Case, arm_key, batches, run_batch, run_case
+def test_a_batch_of_eight_equals_eight_single_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Sweep batches share a worker's models; each case's row is that of its single run.
+
+    The reference shares neither the batch's code nor its cache: each case alone through
+    ``simulate``, in reverse order, with models built for it (the model cache turned off)."""
+    import math
+
+    from ddrobot import model as model_module
+    from ddrobot.sweep import Case, arm_key, batches, flatten_metrics, run_batch
     from ddrobot.urdf_io import read_urdf_text
 
     base = sc.resolve(sc.load(), SHORT)
@@ -209,14 +215,29 @@ def test_a_batch_of_eight_equals_eight_single_runs() -> None:
         for w in (30.0, 40.0, 50.0, 60.0) for seed in (1, 2)
     ]  # fmt: skip
     xml = read_urdf_text(base["robot"]["urdf"])[0]
+    model_module._cached_model.cache_clear()
     batch = run_batch(scenarios, xml)
-    for scenario, row in zip(scenarios, batch, strict=True):
-        single = run_case(scenario, xml)
-        assert row["status"] == single["status"] == "ok"
-        assert row["metrics"].keys() == single["metrics"].keys()
-        for key, value in single["metrics"].items():
-            if isinstance(value, float) and key != "real_time_factor":
-                np.testing.assert_allclose(row["metrics"][key], value, rtol=1e-12, atol=0, err_msg=key)
+    shared = model_module._cached_model.cache_info()
+    # the batch shares its models: every case after the first finds each of them in the cache
+    assert shared.misses >= 1 and shared.hits >= (len(scenarios) - 1) * shared.misses, shared
+    monkeypatch.setattr(model_module, "_cached_model", model_module.RobotModel)  # a model per request
+    alone = {}
+    for i in reversed(range(len(scenarios))):
+        metrics = simulate(scenarios[i], urdf_xml=xml, keep_timeseries=False).metrics
+        alone[i] = flatten_metrics({k: v for k, v in metrics.items() if k != "wall_time_s"})
+    for i, row in enumerate(batch):
+        assert row["status"] == "ok" and not alone[i]["diverged"]
+        assert row["metrics"].keys() == alone[i].keys()
+        for key, value in alone[i].items():
+            if key == "real_time_factor":
+                continue
+            got = row["metrics"][key]
+            same = got == value or (isinstance(value, float) and math.isnan(value) and math.isnan(got))
+            assert same, (i, key, got, value)
+    # the settings the cases vary act on the rows: bandwidth and seed each change the tracking error
+    error = [tuple(row["metrics"][f"tracking_error_rms.m{m}"] for m in (1, 2)) for row in batch]
+    assert len(set(error)) == len(scenarios), error
+    assert max(abs(error[0][0] - e[0]) for e in error[2::2]) > 1e-3 * error[0][0]  # bandwidth
     assert len({arm_key(s) for s in scenarios}) == 1
     heavy = sc.resolve(base, {"plant.payload.mass": 0.5})
     cases = [Case(str(i), {}, s) for i, s in enumerate([*scenarios, heavy])]

@@ -33,7 +33,7 @@ from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.plant import Friction, LoadDisturbance
 from ddrobot.results import write_json
-from ddrobot.simulation import build_plant, build_robot, build_servo
+from ddrobot.simulation import build_feedforward, build_plant, build_robot, build_servo
 
 __all__ = [
     "ESTIMATE_NAMES",
@@ -58,6 +58,7 @@ __all__ = [
     "reference_step",
     "step_figure",
     "step_figures",
+    "tracking_response",
     "tuning_guidance",
     "write_estimator_figure",
 ]
@@ -135,6 +136,10 @@ class LinearLoop(NamedTuple):
     link: np.ndarray  # indices of the link-side angles in X
     jacobian: np.ndarray  # (2, n) m/rad: wafer position per motor angle at the configuration
     dt: float
+    v_input: np.ndarray  # (X, n): an acceleration (rad/s²) added to v, held over the period
+    kp: np.ndarray  # (n,) 1/s²: the PD gains of the loop
+    kd: np.ndarray  # (n,) 1/s
+    feedforward: np.ndarray  # (n, n) s²: the compliance feedforward C of the rotor reference
 
     @property
     def closed(self) -> np.ndarray:
@@ -171,7 +176,12 @@ def linear_system(
     load = np.zeros((len(a), n))
     load[: len(y0)] = zoh(b_load)[1]
     link = np.asarray(linear.link_angle(np.arange(len(y0))))
-    return LinearLoop(a, b, cmd, load, reference, link, lin["plant"].model.jacobian(lin["theta0"]), servo.dt)
+    gains = servo.motion.gains
+    kp, kd = np.broadcast_to(gains.kp, (n,)), np.broadcast_to(gains.kd, (n,))
+    v_input = reference / np.where(kp > 0, kp, 1.0)  # R = (B M̂ + E_v) Kp, column by column
+    ff = build_feedforward(scenario, servo.motion.dynamics).compliance
+    jacobian = lin["plant"].model.jacobian(lin["theta0"])
+    return LinearLoop(a, b, cmd, load, reference, link, jacobian, servo.dt, v_input, kp, kd, ff)
 
 
 def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -447,6 +457,34 @@ def reference_step(
     return {"t": t, "link": link, "wafer": link @ loop.jacobian.T, "unstable": False}
 
 
+def tracking_response(
+    loop: LinearLoop, freqs_hz: np.ndarray, *, compliance: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """Link-side tracking error of a sinusoidal motor reference θr (rad) with the loop's feedforward.
+
+    The reference path as the servo runs it: computed torque with the acceleration and velocity
+    feedforward of θr and the compliance feedforward θr,rotor = θr + C θ̈r (``compliance``, s²;
+    default the loop's own ``feedforward``), so v gets (Kp + jω Kd − ω²)(I − ω² C) θr. Returns
+    ``link`` (F, n, n) complex, the link-side error θr − θlink per unit reference [frequency,
+    error motor, reference motor], and ``wafer`` (F, n) m/rad, the wafer error's magnitude per unit
+    reference on each motor (the Jacobian at the configuration). NaN for an unstable loop.
+    """
+    freqs = np.asarray(freqs_hz, dtype=float)
+    n = len(loop.link)
+    if _unstable(loop):
+        return {"link": np.full((len(freqs), n, n), np.nan + 0j), "wafer": np.full((len(freqs), n), np.nan)}
+    c = loop.feedforward if compliance is None else np.asarray(compliance, dtype=float)
+    w = 2 * np.pi * freqs
+    z = np.exp(1j * w * loop.dt)
+    eye_x, eye_n = np.eye(len(loop.a)), np.eye(n)
+    law = loop.kp[None, :] + 1j * w[:, None] * loop.kd[None, :] - (w**2)[:, None]  # (F, n)
+    shift = eye_n[None] - (w**2)[:, None, None] * c[None]  # (F, n, n): I − ω² C
+    drive = np.einsum("xn,fn,fnm->fxm", loop.v_input, law, shift)
+    x = np.linalg.solve(z[:, None, None] * eye_x - loop.closed, drive)
+    error = eye_n[None] - x[:, loop.link, :]
+    return {"link": error, "wafer": np.linalg.norm(np.einsum("wk,fkm->fwm", loop.jacobian, error), axis=1)}
+
+
 def radial_step(loop: LinearLoop, radial_unit: np.ndarray, duration_s: float = 0.5) -> dict[str, Any]:
     """A 1 m step of the wafer's radial reference along ``radial_unit`` (2,), linearized: the motor
     reference step J⁻¹·radial_unit, and the wafer's radial displacement per metre ``radial`` (N,)."""
@@ -473,6 +511,34 @@ def compliance_figure(
     link.set_title("Compliance: load torque on motor 1's link side (closed loop, mid-stroke)")
     link.legend(fontsize=8)
     _save(fig, path)
+
+
+def tracking_figure(
+    tracking: dict[str, dict[str, dict[str, np.ndarray]]], freqs_hz: np.ndarray, path: Path
+) -> None:
+    """tracking.png: the link-side tracking error per unit reference on motor 1, every variant,
+    with the compliance feedforward (solid) and without it (dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (link, wafer) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    for name, cases in tracking.items():
+        line = link.loglog(freqs_hz, np.abs(cases["with"]["link"][:, 0, 0]), label=name)[0]
+        link.loglog(freqs_hz, np.abs(cases["without"]["link"][:, 0, 0]), color=line.get_color(), ls="--")
+        wafer.loglog(freqs_hz, 1e3 * cases["with"]["wafer"][:, 0], color=line.get_color())
+        wafer.loglog(freqs_hz, 1e3 * cases["without"]["wafer"][:, 0], color=line.get_color(), ls="--")
+    link.set_ylabel("link error / reference [rad/rad]")
+    wafer.set_ylabel("wafer error / reference [mm/rad]")
+    wafer.set_xlabel("frequency [Hz]")
+    link.set_title("Tracking: sinusoidal reference on motor 1 (solid: with the scenario's compliance "
+                   "feedforward, dashed: without)", fontsize=9)  # fmt: skip
+    link.legend(fontsize=8)
+    _save(fig, path)
+
+
+TRACKING_HZ = (1.0, 2.0, 5.0)  # where analysis.json reports the tracking error
 
 
 def _loop(
@@ -654,14 +720,15 @@ def loop_analysis(
     rad): poles, margins (loop broken at each motor's torque, the other closed), S and T peaks,
     compliance, and the load-step and reference-step responses of the linearized loop.
 
-    Writes poles.png, loop.png, sensitivity.png, compliance.png and steps.png into ``folder`` and
+    Writes poles.png, loop.png, sensitivity.png, compliance.png, steps.png and tracking.png into
+    ``folder`` and
     returns the parts of analysis.json: ``loop``, ``margins``, ``sensitivity``, ``compliance``,
     ``load_step`` and ``reference_step`` (units in the keys; per variant, lists per motor).
     """
     dt = 1.0 / scenario["controller"]["rate_hz"]
     freqs = _loop_frequencies(scenario)
     poles, loops, responses, stiffness, compliances, loads, references = {}, {}, {}, {}, {}, {}, {}
-    radial_steps, load_curves = {}, {}
+    radial_steps, load_curves, tracking, tracking_summary = {}, {}, {}, {}
     for fb in FEEDBACK_VARIANTS:
         system = linear_system(sc.resolve(scenario, {"controller.feedback": fb}), radius=radius,
                                direction=direction)  # fmt: skip
@@ -690,10 +757,24 @@ def loop_analysis(
         }
         poles[fb] = scipy.linalg.eigvals(system.closed)
         responses[fb], loops[fb] = loop_margins_of(system, freqs)
+        n = len(system.link)
+        tracking[fb] = {"with": tracking_response(system, freqs),
+                        "without": tracking_response(system, freqs, compliance=np.zeros((n, n)))}  # fmt: skip
+        at, off = (tracking_response(system, np.array(TRACKING_HZ), compliance=c)
+                   for c in (None, np.zeros((n, n))))  # fmt: skip
+        tracking_summary[fb] = {
+            "frequency_hz": list(TRACKING_HZ),
+            "link_rad_per_rad": np.abs(np.diagonal(at["link"], axis1=1, axis2=2)).tolist(),
+            "link_without_feedforward_rad_per_rad": np.abs(
+                np.diagonal(off["link"], axis1=1, axis2=2)
+            ).tolist(),
+            "wafer_m_per_rad": at["wafer"].tolist(),
+        }
     _pole_figure(poles, folder / "poles.png")
     loop_figures(responses, freqs, folder, loops)
     compliance_figure(compliances, freqs, folder / "compliance.png")
     step_figure(radial_steps, load_curves, folder / "steps.png")
+    tracking_figure(tracking, freqs, folder / "tracking.png")
     return {
         "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
         "margins": {
@@ -707,6 +788,9 @@ def loop_analysis(
         "compliance": stiffness,  # load torque on the link side of motor i -> its link angle / the wafer
         "load_step": loads,  # 1 N m on motor 1's link side: wafer deviation (m/(N m)), times (ms)
         "reference_step": references,  # overshoot (%), 10-90 % rise and 2 % settling times (ms)
+        # sinusoidal reference, full feedforward (compliance as the scenario has it, and without):
+        # |link error| per unit reference, per frequency then motor; the wafer's, m/rad
+        "tracking": tracking_summary,
     }  # fmt: skip
 
 

@@ -22,6 +22,7 @@ __all__ = [
     "THRESHOLDS",
     "evaluate_claims",
     "headline",
+    "study_headline",
     "tracking_claim",
 ]
 
@@ -307,4 +308,70 @@ def headline(
             f"{_quantity(robust['metric'], other['objective'])} with the best other loop "
             f"({robust['best_other']}): {robust['best_other']} / model correction = {robust['ratio']:.2g}×."
         )
+    return lines
+
+
+def _join(names: list[str]) -> str:
+    if not names:
+        return "none of them"
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def study_headline(studies: dict[str, Any]) -> list[str]:
+    """The sentences on what survives the review: the tracking claim at each place, best vs best
+    and robustly tuned, under every protocol × reading of the interfering mode
+    (:func:`ddrobot.reproduce.study_summary`)."""
+    if not studies:
+        return []
+    lines = []
+    held = {
+        place: [k for k, s in studies.items() if s["claims"].get(key, {}).get("holds")
+                and s["claims"].get(key, {}).get("peak_holds")]
+        for place, key in PLACE_KEYS.items()
+    }  # fmt: skip
+    lines.append(
+        f"Under {len(studies)} combinations of protocol (paper / engineer: compliance feedforward for every "
+        "loop) and reading of the 22 Hz mode (drive / distal), the order-of-magnitude claim holds "
+        + "; ".join(f"{PLACE_LABELS[p]} under {_join(k)}" for p, k in held.items())
+        + "."
+    )
+    wafer = {
+        k: s["claims"]["tracking_improvement_wafer"]["rms"]
+        for k, s in studies.items() if "tracking_improvement_wafer" in s["claims"]
+    }  # fmt: skip
+    if wafer:
+        lines.append(
+            "Shared gains, wafer RMS conventional / model correction: "
+            + ", ".join(f"{k} {_x(v)}" for k, v in wafer.items())
+            + "."
+        )
+    best = {}
+    for k, s in studies.items():
+        conv = (s.get("fair_comparison") or {}).get("conventional") or {}
+        if conv.get("wafer_ratio_best_vs_best") is not None:
+            best[k] = conv["wafer_ratio_best_vs_best"]
+    if best:
+        lines.append(
+            "Each loop at its own best stable tuning, wafer RMS conventional / model correction: "
+            + ", ".join(f"{k} {_x(v)}" for k, v in best.items())
+            + "."
+        )
+    robust = []
+    for k, s in studies.items():
+        r = s.get("robust_tuning")
+        if r is None or r.get("ratio") is None:
+            continue
+        verdict = "better" if r["ratio"] > 1 else "worse"
+        factor = r["ratio"] if r["ratio"] > 1 else 1 / r["ratio"]
+        wins = sum(
+            1 for row in s.get("robust_cases", [])
+            if row.get("model-correction") is not None
+            and all(row.get(v) is None or row["model-correction"] <= row[v] for v in r["variants"])
+        )  # fmt: skip
+        robust.append(
+            f"{k}: model correction {factor:.2g}× {verdict} than {r['best_other']} in the worst case, "
+            f"lowest in {wins} of {len(s.get('robust_cases', []))} cases"
+        )
+    if robust:
+        lines.append("Robustly tuned (worst-case wafer RMS over the plant cases): " + "; ".join(robust) + ".")
     return lines

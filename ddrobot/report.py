@@ -15,7 +15,15 @@ from pathlib import Path
 from typing import Any
 
 from ddrobot.atomic import atomic_write_text
-from ddrobot.claims import PLACE_KEYS, PLACE_LABELS, PLACES, THRESHOLDS, evaluate_claims, headline
+from ddrobot.claims import (
+    PLACE_KEYS,
+    PLACE_LABELS,
+    PLACES,
+    THRESHOLDS,
+    evaluate_claims,
+    headline,
+    study_headline,
+)
 from ddrobot.html_page import fmt, page, table
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.metrics import ESTIMATES, MOVE_AND_SETTLE_BAND_M, RIGID_BAND_HZ, SETTLE_BAND_M
@@ -223,7 +231,7 @@ def _servo_section(
             "Ms [dB]", "Mt [dB]", "wafer compliance peak [µm/(N m)]",
             "1 N m load step: wafer peak, time, settling (5 %)",
             "radial step: overshoot, rise 10–90 %, settling (2 %)"]  # fmt: skip
-    shown = ("loop", "sensitivity", "compliance", "steps")
+    shown = ("loop", "sensitivity", "compliance", "steps", "tracking")
     images = "".join(_image(folder, fig[k]) for k in shown if k in fig)
     return (
         f"<p>The loop linearized at rest at r = {MID_STROKE_RADIUS:g} m, as above. Margins: the loop broken "
@@ -286,6 +294,98 @@ def _robust_section(
         + table_html
         + f"<p>Conventional / model correction, {len(compare)} ways:</p>"
         + table(["comparison", "measure", "conventional / model correction"], compare, left=(0, 1))
+    )
+
+
+PAIR = ("conventional", "model-correction")
+CASE_KEYS = ("plant.payload.mass", "plant.flex.frequency_hz", "controller.model.mass_scale")
+
+
+def _claim_cell(claim: dict[str, Any] | None) -> str:
+    if claim is None:
+        return "—"
+    return f"{fmt(claim['rms'])} ({'holds' if claim['holds'] and claim['peak_holds'] else 'fails'})"
+
+
+def _studies_section(studies: dict[str, Any] | None) -> str:
+    """The claims, best-vs-best and robustly tuned rows under every protocol × mode reading, with
+    the per-case table of each robust tuning beside its worst case."""
+    if not studies:
+        return "<p>Not run.</p>"
+    head = ["combination", "modes at mid-stroke [Hz]", "rotor RMS ratio", "link RMS ratio", "wafer RMS ratio",
+            "wafer RMS [mm]: conventional / model correction"]  # fmt: skip
+    rows, best_rows, robust_rows, details = [], [], [], []
+    for key, st in studies.items():
+        nf = st.get("natural_frequencies_hz") or {}
+        modes = f"locked {_hz(nf.get('locked_rotor', []))}; free {_hz(nf.get('free', []))}"
+        claims, err = st["claims"], st["errors"]
+        wafer = " / ".join(fmt(err[v]["wafer_error_rms_m"], 1e3) for v in PAIR)
+        rows.append([html.escape(key), modes, *(_claim_cell(claims.get(PLACE_KEYS[p])) for p in PLACE_KEYS),
+                     wafer])  # fmt: skip
+        fair = st.get("fair_comparison") or {}
+        conv, mc = fair.get("conventional") or {}, fair.get("model-correction") or {}
+        points = [_grid_point(f["best"]) if f.get("best") else "none admissible" for f in (conv, mc)]
+        best_rows.append([html.escape(key), *points, fmt(conv.get("ratio_best_vs_best")),
+                          fmt(conv.get("wafer_ratio_best_vs_best"))])  # fmt: skip
+        robust = st.get("robust_tuning")
+        if robust is None:
+            robust_rows.append([html.escape(key), "no tuning result", "", "", ""])
+            continue
+        names = list(robust["variants"])
+        cells = ", ".join(f"{html.escape(n)} {fmt(robust['variants'][n]['objective'], 1e3)}" for n in names)
+        feasible = ", ".join(
+            f"{robust['variants'][n]['feasible']}/{robust['variants'][n]['trials']}" for n in names
+        )
+        robust_rows.append([html.escape(key), cells, html.escape(str(robust["best_other"])),
+                            fmt(robust["ratio"]), feasible])  # fmt: skip
+        first = st["robust_cases"][0] if st["robust_cases"] else {}
+        case_keys = [k for k in CASE_KEYS if k in first]
+        case_rows = []
+        for row in st["robust_cases"]:
+            values = [row.get(n) for n in names]
+            finite = [v for v in values if v is not None]
+            winner = names[values.index(min(finite))] if finite else "—"
+            case_rows.append([*(fmt(row[k]) for k in case_keys), *(fmt(v, 1e3) for v in values), winner])
+        details.append(
+            f"<details><summary>{html.escape(key)}: per plant case, wafer RMS [mm] of each robustly tuned "
+            "loop (the worst case is each column's maximum)</summary>"
+            + table([*(k.split(".")[-1] for k in case_keys), *names, "lowest"], case_rows)
+            + "</details>"
+        )
+    return (
+        "<p>The same experiment under two protocols — the paper's (no compliance feedforward) and an "
+        "engineer's (the rotor reference leads by the expected twist C θ̈r, C from the controller's model and "
+        "its spring estimate, for every loop) — and two readings of the 22 Hz mode: the drive's locked-rotor "
+        "mode (an anti-resonance at the encoder) and a distal mode the encoder sees as a resonance "
+        "(docs/plant.md). "
+        "Ratios are conventional / model correction; the claim needs ≥ "
+        f"{THRESHOLDS['tracking_rms']:g}× RMS and ≥ {THRESHOLDS['tracking_peak']:g}× peak.</p>"
+        + table(head, rows, left=(0, 1))
+        + "<h3>Each loop at its own best stable tuning (nominal plant)</h3>"
+        + table(
+            [
+                "combination",
+                "conventional best",
+                "model correction best",
+                "rotor RMS ratio",
+                "wafer RMS ratio",
+            ],
+            best_rows,
+            left=(0, 1, 2),
+        )  # fmt: skip
+        + "<h3>Robustly tuned (shipped <code>ddrobot tune</code> results; worst-case wafer RMS [mm])</h3>"
+        + table(
+            [
+                "combination",
+                "worst case per loop",
+                "best other loop",
+                "best other / model correction",
+                "feasible / trials",
+            ],
+            robust_rows,
+            left=(0, 1, 2, 4),
+        )  # fmt: skip
+        + "".join(details)
     )
 
 
@@ -609,7 +709,11 @@ def render(folder: Path) -> str:
     parts = [
         "<h1>Model correction control of a direct-drive wafer handler</h1>",
         '<div class="headline">'
-        + "".join(f"<p>{html.escape(s)}</p>" for s in headline(claims, fair, metrics.get("robust_tuning")))
+        + "".join(
+            f"<p>{html.escape(s)}</p>"
+            for s in headline(claims, fair, metrics.get("robust_tuning"))
+            + study_headline(metrics.get("studies") or {})
+        )
         + "</div>",
         f"<p>Scenario <code>{html.escape(metrics['scenario'])}</code>: {_move_text(scenario)}; "
         f"{metrics['runs']} simulations in {metrics['wall_time_s']:.0f} s. Protocol of this reproduction: "
@@ -675,6 +779,8 @@ def render(folder: Path) -> str:
         "<h2>Robustly tuned: each loop at its best tuning over a range of plants</h2>",
         _robust_section(metrics.get("robust_tuning"), fair, variants),
         _image(folder, fig["robust_tuning_pareto"]) if "robust_tuning_pareto" in fig else "",
+        "<h2>What survives the review: protocols × readings of the interfering mode</h2>",
+        _studies_section(metrics.get("studies")),
         "<h2>Scenario</h2>",
         _scenario_table(scenario, comments),
     ]

@@ -29,13 +29,15 @@ from ddrobot.analysis import (
     write_estimator_figure,
 )
 from ddrobot.atomic import atomic_write
-from ddrobot.claims import THRESHOLDS, evaluate_claims, headline
+from ddrobot.claims import THRESHOLDS, evaluate_claims, headline, study_headline
 from ddrobot.metrics import disturbance_response
 from ddrobot.report import write_report
 from ddrobot.results import read_timeseries, write_json
 from ddrobot.runner import Job, run_jobs
 
 __all__ = [
+    "PROTOCOLS",
+    "READINGS",
     "THRESHOLDS",
     "VARIANTS",
     "evaluate_claims",
@@ -43,6 +45,9 @@ __all__ = [
     "reproduce",
     "robust_tuning_summary",
     "robustness_jobs",
+    "study_base",
+    "study_jobs",
+    "study_summary",
 ]
 
 VARIANTS = ("model-correction", "conventional", "observer", "raw", "notch")
@@ -350,6 +355,120 @@ def _linear(scenario: dict[str, Any]) -> dict[str, Any]:
     return pole_summary(closed_loop_poles(scenario), 1.0 / scenario["controller"]["rate_hz"])
 
 
+# ------------------------------------------------------------- protocols × readings of the mode
+PROTOCOLS = {
+    "paper": ("paper's protocol (no compliance feedforward)", {}),
+    "engineer": ("engineer's protocol (compliance feedforward from the controller's model, every loop)",
+                 {"controller.feedforward.from_model": True}),
+}  # fmt: skip
+READINGS = {
+    "drive": ("22 Hz the drive's locked-rotor mode", {}),
+    "distal": ("22 Hz the lowest mode the encoder sees (distal)",
+               {"plant.flex.reading": "distal", "controller.feedforward.reading": "distal"}),
+}  # fmt: skip
+STUDY_TUNINGS = {  # the shipped `ddrobot tune` result of each combination (experiments/)
+    ("paper", "drive"): "robust_tuning_result",
+    ("engineer", "drive"): "robust_tuning_engineer_result",
+    ("paper", "distal"): "robust_tuning_distal_result",
+    ("engineer", "distal"): "robust_tuning_distal_engineer_result",
+}
+PAPER_STUDY = ("paper", "drive")  # the main reproduction above
+
+
+def study_base(base: dict[str, Any], protocol: str, reading: str) -> dict[str, Any]:
+    """The paper's scenario under one protocol and one reading of the interfering mode."""
+    return sc.resolve(base, {**PROTOCOLS[protocol][1], **READINGS[reading][1]})
+
+
+def _study_key(protocol: str, reading: str) -> str:
+    return f"{protocol}/{reading}"
+
+
+def study_jobs(base: dict[str, Any], quick: bool = False) -> list[Job]:
+    """Every variant and (unless ``quick``) the fair-comparison grids of every combination but the
+    main one (which the reproduction runs anyway)."""
+    jobs = []
+    for protocol, reading in STUDY_TUNINGS:
+        if (protocol, reading) == PAPER_STUDY:
+            continue
+        key, scenario = _study_key(protocol, reading), study_base(base, protocol, reading)
+        jobs += [Job(f"study:{key}|{v}", sc.resolve(scenario, {"controller.feedback": v})) for v in VARIANTS]
+        if not quick:
+            jobs += [Job(f"study:{key}|grid:{j.name}", j.scenario) for j in fair_jobs(scenario)]
+    return jobs
+
+
+def _case_table(robust: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """Per plant case, each robustly tuned loop's objective (the worst case is their maximum)."""
+    if robust is None:
+        return []
+    from ddrobot.tune import read_tuning
+
+    data = read_tuning(robust["source"])
+    rows = [dict(case) for case in data["cases"]]
+    for name, entry in data["variants"].items():
+        for row, case in zip(rows, entry.get("cases") or [], strict=False):
+            row[name] = case.get("objective")
+    return rows
+
+
+def study_summary(
+    results: dict[str, dict[str, Any]],
+    base: dict[str, Any],
+    main: dict[str, Any],
+) -> dict[str, Any]:
+    """The claims, best-vs-best and robustly tuned rows of every protocol × reading combination.
+
+    ``main``: the main reproduction's variants, fair comparison and robust tuning (the paper's
+    protocol under the drive reading).
+    """
+    out: dict[str, Any] = {}
+    for protocol, reading in STUDY_TUNINGS:
+        key = _study_key(protocol, reading)
+        if (protocol, reading) == PAPER_STUDY:
+            variants, fair, robust = main["variants"], main["fair"], main["robust"]
+        else:
+            variants = {v: results[f"study:{key}|{v}"] for v in VARIANTS}
+            grid = {
+                n.split("|grid:", 1)[1]: m for n, m in results.items() if n.startswith(f"study:{key}|grid:")
+            }
+            fair = None
+            if grid:
+                scenario = study_base(base, protocol, reading)
+                linear = {
+                    j.name: _linear(j.scenario) for j in fair_jobs(scenario)
+                    if j.name in grid and not (grid[j.name]["diverged"] or grid[j.name]["saturated"])
+                }  # fmt: skip
+                fair = fair_comparison(grid, variants["model-correction"], linear, variants["conventional"])
+            robust = robust_tuning_summary(sc.EXPERIMENTS / STUDY_TUNINGS[(protocol, reading)])
+        out[key] = {
+            "protocol": protocol,
+            "reading": reading,
+            "label": f"{PROTOCOLS[protocol][0]}; {READINGS[reading][0]}",
+            "overrides": {**PROTOCOLS[protocol][1], **READINGS[reading][1]},
+            "errors": {
+                v: {
+                    k: variants[v].get(k)
+                    for k in (
+                        "tracking_error_rms",
+                        "link_tracking_error_rms",
+                        "wafer_error_rms_m",
+                        "diverged",
+                    )
+                }
+                for v in VARIANTS
+            },  # fmt: skip
+            "natural_frequencies_hz": variants["model-correction"].get("natural_frequencies_hz"),
+            "claims": evaluate_claims(
+                variants["conventional"], variants["model-correction"], variants["raw"]
+            ),
+            "fair_comparison": fair,
+            "robust_tuning": robust,
+            "robust_cases": _case_table(robust),
+        }
+    return out
+
+
 def reproduce(
     out: str | Path = "out/paper", workers: int | None = None, progress: bool = True, quick: bool = False
 ) -> Path:
@@ -367,7 +486,8 @@ def reproduce(
     robust, rows = ([], []) if quick else robustness_jobs(base)
     fair = [] if quick else fair_jobs(base)
     load = load_jobs(base, folder)
-    results = run_jobs(main + load + robust + fair, workers, progress, desc="reproduce")
+    results = run_jobs(main + load + robust + fair + study_jobs(base, quick), workers, progress,
+                       desc="reproduce")  # fmt: skip
     variants = {v: results[v] for v in VARIANTS}
     servo = loop_analysis(base, folder)  # margins, S/T, compliance, steps; poles.png, loop.png, ...
     loops = {v: servo["loop"][v] for v in VARIANTS}
@@ -391,13 +511,15 @@ def reproduce(
             grid_runs, variants["model-correction"], linear, variants["conventional"]
         )
     robust = robust_tuning_summary()
+    studies = study_summary(results, base, {"variants": variants, "fair": fair_result, "robust": robust})
     cutoff = base["controller"]["filter"]["cutoff_hz"]
     freqs = np.logspace(-0.5, np.log10(0.45 * base["controller"]["rate_hz"]), 300)
     response = estimator_response(base, freqs)
     write_estimator_figure(response, folder / "estimators.png")
     figures = write_figures(folder, VARIANTS, list(LOAD_EXPERIMENTS))
     figures["estimators"] = "estimators.png"
-    figures |= {name: f"{name}.png" for name in ("poles", "loop", "sensitivity", "compliance", "steps")}
+    linear_figures = ("poles", "loop", "sensitivity", "compliance", "steps", "tracking")
+    figures |= {name: f"{name}.png" for name in linear_figures}
     pareto = None if robust is None else Path(robust["source"]) / "pareto.png"
     if pareto is not None and pareto.is_file():  # the shipped tuning's performance-robustness plot
         atomic_write(folder / "robust_tuning_pareto.png", lambda p: shutil.copyfile(pareto, p))
@@ -408,7 +530,8 @@ def reproduce(
         "scenario": str(sc.PAPER_SCENARIO),
         "variants": variants,
         "claims": claims,
-        "headline": headline(claims, fair_result, robust),
+        "headline": headline(claims, fair_result, robust) + study_headline(studies),
+        "studies": studies,
         "robustness": rows,
         "fair_comparison": fair_result,
         "robust_tuning": robust,  # read from the shipped `ddrobot tune` result, not tuned here

@@ -201,3 +201,51 @@ def test_delayed_observer_is_the_undelayed_one_fed_the_torque_the_plant_received
 def test_delay_has_an_effect_on_the_double_integrator():
     delayed, prompt = _delayed_double_integrator(3), _delayed_double_integrator(0)
     assert np.max(np.abs(delayed["theta"] - prompt["theta"])) > 1e-4
+
+
+# ------------------------------------------------------------------ feedforward in the analysis
+RIGID_BODY_LOOP = {**EXACT_MODEL, "plant.friction.viscous": [0.0, 0.0], "controller.dob.bandwidth_hz": 0.0,
+                   "controller.feedback": "observer"}  # fmt: skip
+
+
+def test_analysis_tracking_error_is_the_twist_and_the_feedforward_removes_it():
+    from ddrobot.analysis import linear_system, tracking_response
+
+    freqs = np.array([0.05, 0.1])
+    off = linear_system(sc.resolve(None, RIGID_BODY_LOOP))
+    on = linear_system(sc.resolve(None, {**RIGID_BODY_LOOP, "controller.feedforward.from_model": True}))
+    plant = build_plant(sc.resolve(None, RIGID_BODY_LOOP))
+    theta = plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    twist = np.linalg.solve(np.diag(plant.flex.stiffness), plant.link_model.mass_matrix(theta))  # s²
+    w2 = (HZ * freqs) ** 2
+    # exact model, no friction, no DOB: at low frequency the link lags by the twist ω² K⁻¹ M_link θr
+    e_off = np.abs(tracking_response(off, freqs)["link"])  # (F, error motor, reference motor)
+    np.testing.assert_allclose(e_off, w2[:, None, None] * np.abs(twist)[None], rtol=0.01)
+    e_on = np.abs(tracking_response(on, freqs)["link"])
+    assert np.all(e_on < 1e-3 * e_off)  # the feedforward removes it to first order
+
+
+def test_analysis_tracking_error_matches_the_loop_stepped_in_time():
+    from ddrobot.analysis import linear_system, tracking_response
+
+    loop = linear_system(sc.resolve(None, {"controller.feedforward.from_model": True}))
+    f, dt = 3.0, loop.dt
+    k = np.arange(int(4.0 / dt))
+    w = HZ * f
+    theta = np.column_stack([np.sin(w * k * dt), 0 * k])
+    dtheta = np.column_stack([w * np.cos(w * k * dt), 0 * k])
+    ddtheta = -(w**2) * theta
+    rotor = ComplianceFeedforward(loop.feedforward).rotor_reference(theta, dtheta, ddtheta, dt)
+    v_ref = rotor[2] + loop.kp * rotor[0] + loop.kd * rotor[1]  # the acceleration the reference adds to v
+    x = np.zeros(len(loop.a))
+    link = np.empty((len(k), 2))
+    for i in k:
+        link[i] = x[loop.link]
+        x = loop.closed @ x + loop.v_input @ v_ref[i]
+    tail = k * dt > 2.0  # the transient has decayed
+    basis = np.column_stack([np.sin(w * k * dt), np.cos(w * k * dt)])[tail]
+    (s1, c1), *_ = np.linalg.lstsq(basis, (theta[:, 0] - link[:, 0])[tail], rcond=None)
+    expected = tracking_response(loop, np.array([f]))["link"][0, 0, 0]
+    assert abs(s1 + 1j * c1 - expected) < 2e-3 * abs(expected)  # sin → Im of e^{jωt}: phasor (s + j c)
+    no_ff = tracking_response(loop, np.array([f]), compliance=np.zeros((2, 2)))["link"][0, 0, 0]
+    assert abs(no_ff - expected) > 0.1 * abs(expected)  # the feedforward matters at 3 Hz

@@ -14,10 +14,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from ci_tools import unavailable
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+try:
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+except ModuleNotFoundError:  # a dev dependency: under CI its absence fails the run
+    unavailable("hypothesis is not installed (pip install -e '.[dev]')", module_level=True)
 
 from controllers import (  # noqa: E402
     DisturbanceObserver,

@@ -16,6 +16,7 @@ import errno
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from ci_tools import unavailable
 
 from ddrobot import cli, sweep
 from ddrobot import scenario as sc
@@ -145,34 +147,101 @@ def test_a_full_disk_during_the_write_is_one_line_and_exit_2(
     assert not (tmp_path / "new").exists()  # the folders it made are gone, and no temporary file
 
 
+# A shell inside a mount namespace of its own: mount a 12 KiB tmpfs on $1, run the rest, and say (exit
+# 98) if a metrics.json was left on it. The tmpfs exists only in that namespace and goes with it.
+_TINY_FS = """dir=$1; shift
+mount -t tmpfs -o size=12k tmpfs "$dir" || exit 97
+stat -f -c 'tmpfs: %b blocks of %S bytes' "$dir" >&2
+"$@"; code=$?
+if [ -e "$dir/run/metrics.json" ]; then exit 98; fi
+exit $code"""
+
+
 def test_a_real_full_file_system(tmp_path: Path) -> None:
-    """On a 12 KiB tmpfs (root only) the probe or the write fails: exit 2, one line, no result."""
+    """On a 12 KiB tmpfs the probe or the write fails: exit 2, one line, no result. The tmpfs is
+    mounted in a mount namespace of the test's own (``unshare --mount``; a user that is not root
+    gets one with a user namespace, ``--user --map-root-user``), so nothing outlives the test."""
     mount = tmp_path / "tiny"
     mount.mkdir()
-    command = ["mount", "-t", "tmpfs", "-o", "size=12k", "tmpfs", str(mount)]
-    made = subprocess.run(command, capture_output=True, check=False)
-    if made.returncode != 0:
-        pytest.skip("cannot mount a tmpfs here")
-    try:
-        proc = _popen("simulate", *_sets(SHORT), "--out", str(mount / "run"))
-        _, err = proc.communicate(timeout=300)
-        assert proc.returncode == 2, err
-        assert len(err.strip().splitlines()) == 1 and "No space left on device" in err, err
-        assert not (mount / "run" / "metrics.json").exists()
-    finally:
-        subprocess.run(["umount", str(mount)], check=True)
+    unshare = shutil.which("unshare")
+    if unshare is None:
+        unavailable("unshare (util-linux) is not installed")
+    as_root = [] if os.geteuid() == 0 else ["--user", "--map-root-user"]
+    shell = [unshare, *as_root, "--mount", "sh", "-c", _TINY_FS, "sh", str(mount)]
+    probe = subprocess.run([*shell, "true"], capture_output=True, text=True, check=False)
+    if probe.returncode != 0:
+        unavailable(f"cannot mount a tmpfs in a namespace of its own here ({probe.stderr.strip()})")
+    blocks, size = (int(word) for word in probe.stderr.split()[1:5:3])
+    assert blocks * size <= 16384, probe.stderr  # the run below writes into the 12 KiB tmpfs
+    simulate_ = [sys.executable, "-m", "ddrobot.cli", "simulate", *_sets(SHORT), "--out", str(mount / "run")]
+    proc = subprocess.run([*shell, *simulate_], capture_output=True, text=True, timeout=300, check=False)
+    err = proc.stderr.replace(probe.stderr, "", 1)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)  # 98: a metrics.json was left
+    assert len(err.strip().splitlines()) == 1 and "No space left on device" in err and "--out" in err, err
+    assert not any(mount.iterdir())  # outside the namespace the folder is as it was
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_an_unwritable_out_is_refused_before_the_run(
-    tmp_path: Path, capfd: pytest.CaptureFixture[str]
-) -> None:
-    locked = tmp_path / "locked"
-    locked.mkdir(mode=0o500)
+# The command as an unprivileged user would run it, with the run itself replaced by an exit: whether
+# the refusal came before the run shows in the exit code, with no timing.
+_RUN_STARTED = 3
+_NO_RUN = f"""import sys
+import ddrobot.fast_loop, ddrobot.simulation
+def started(*args, **kwargs):
+    print("the run started", file=sys.stderr)
+    sys.exit({_RUN_STARTED})
+ddrobot.fast_loop.compile_kernels = ddrobot.simulation.simulate = started
+from ddrobot import cli
+sys.exit(cli.main(sys.argv[1:]))"""
+
+
+def _as_an_unprivileged_user() -> list[str]:
+    """The command prefix that drops root's privileges: user nobody, keeping only the capability to
+    read and search every folder (the interpreter may live in /root), not to write into them."""
+    if os.geteuid() != 0:
+        return []
+    import pwd
+
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        unavailable("running as root, the test needs setpriv (util-linux) to run as user nobody")
+    nobody = pwd.getpwnam("nobody")
+    caps = "-all,+dac_read_search"
+    prefix = [setpriv, f"--reuid={nobody.pw_uid}", f"--regid={nobody.pw_gid}", "--clear-groups",
+              f"--inh-caps={caps}", f"--ambient-caps={caps}", f"--bounding-set={caps}"]  # fmt: skip
+    probe = subprocess.run([*prefix, sys.executable, "-c", "import os; print(os.geteuid())"],
+                           capture_output=True, text=True, check=False)  # fmt: skip
+    if probe.returncode != 0 or probe.stdout.strip() != str(nobody.pw_uid):
+        unavailable(f"setpriv cannot run python as user nobody here ({probe.stderr.strip()})")
+    return prefix
+
+
+def test_an_unwritable_out_is_refused_before_the_run(tmp_path: Path) -> None:
+    """A folder its user cannot write into: exit 2, one line naming --out, before the run starts.
+    Root may write anywhere, so as root (CI) the command runs as user nobody."""
+    prefix = _as_an_unprivileged_user()
+    locked, open_ = tmp_path / "locked", tmp_path / "open"
+    locked.mkdir(mode=0o555)
+    for folder in (open_, tmp_path / "numba"):
+        folder.mkdir()
+        folder.chmod(0o777)
+    # numba's cache next to ddrobot's sources is not the user's to write: one of its own (nothing is
+    # compiled, the run never starts)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+
+    def simulate_into(folder: Path) -> subprocess.CompletedProcess[str]:
+        command = [*prefix, sys.executable, "-c", _NO_RUN, "simulate", *_sets(SHORT), "--out", str(folder)]
+        return subprocess.run(command, capture_output=True, text=True, timeout=300, check=False, env=env)
+
     try:
-        code = cli.main(["simulate", *_sets(SHORT), "--out", str(locked / "run")])
-        err = capfd.readouterr().err
-        assert code == 2 and len(err.strip().splitlines()) == 1 and "--out" in err, err
+        refused = simulate_into(locked / "run")
+        assert refused.returncode == 2, (refused.returncode, refused.stderr)
+        lines = refused.stderr.strip().splitlines()
+        assert len(lines) == 1 and "--out" in lines[0] and "Permission denied" in lines[0], refused.stderr
+        assert not (locked / "run").exists()
+        # the same user and command with a folder it may write into: the run starts, so what was refused
+        # above is the folder
+        allowed = simulate_into(open_ / "run")
+        assert allowed.returncode == _RUN_STARTED, (allowed.returncode, allowed.stderr)
     finally:
         locked.chmod(0o700)
 

@@ -12,8 +12,6 @@ import pytest
 from ddrobot import scenario as sc
 from ddrobot.analysis import (
     linear_system,
-    loop_margins,
-    loop_response,
     radial_step,
     reference_step,
     step_figures,
@@ -73,21 +71,52 @@ def test_reference_step_per_motor_superposes_to_the_radial_step() -> None:
     np.testing.assert_allclose(parts[0] + parts[1], radial["wafer"], atol=1e-12)
 
 
-def _holds(scenario: dict, key: str, value: float, criteria: dict) -> bool:
-    """The criteria evaluated from scratch: stable, PM (python-control) and Ms (a dense grid of
-    20 000 frequencies) at both motors."""
-    changed = sc.resolve(scenario, {key: value})
-    loop = linear_system(changed)
-    if np.abs(np.linalg.eigvals(loop.closed)).max() >= 1:
-        return False
-    f = np.logspace(-1, np.log10(999.9), 600)
-    dense = np.logspace(-1, np.log10(999.9), 20000)
+def _evaluate(scenario: dict, key: str, value: float) -> tuple[bool, list[float | None], list[float]]:
+    """The criteria evaluated from scratch by python-control and scipy, nothing of ddrobot's
+    margins (loop_response, loop_margins, _feasible): the loop broken at each motor's torque command,
+    the other closed, as a python-control state-space system L, negative feedback (1 + L = 0).
+
+    Stable: the poles of python-control's unity feedback of L inside the unit circle. Phase margin
+    (deg): 180° + ∠L at every gain crossover, each located on a grid of python-control's evaluation
+    of L and refined by brentq on |L| = 1; the smallest counts (None: no crossover). Ms (dB): the
+    peak of |1/(1 + L)|, refined by a bounded scalar minimization around the grid's maximum.
+    Returns stable, [phase margin per motor], [Ms per motor]."""
+    import control
+    from scipy.optimize import brentq, minimize_scalar
+
+    loop = linear_system(sc.resolve(scenario, {key: value}))
+    f = np.logspace(-1, np.log10(0.49995 / loop.dt), 4000)  # Hz, up to just below Nyquist
+    stable, phase_margins, peaks = True, [], []
     for m in (0, 1):
-        phase = loop_margins(loop_response(loop.a, loop.b, loop.c, loop.dt, m, f), f, loop.dt)["phase_deg"]
-        ms = 20 * np.log10(np.abs(1 / (1 + loop_response(loop.a, loop.b, loop.c, loop.dt, m, dense))).max())
-        if phase is None or phase < criteria["phase_margin_deg"] or ms > criteria["sensitivity_peak_db"]:
-            return False
-    return True
+        other = [1 - m]
+        closed_other = loop.a + loop.b[:, other] @ loop.c[other]
+        broken = control.ss(closed_other, loop.b[:, [m]], -loop.c[[m]], 0, loop.dt)
+        stable &= bool(np.abs(control.feedback(broken, 1, sign=-1).poles()).max() < 1)
+
+        def at(hz, broken=broken):
+            return np.asarray(broken(np.exp(2j * np.pi * np.asarray(hz) * loop.dt))).reshape(np.shape(hz))
+
+        h = at(f)
+        above = np.abs(h) > 1
+        crossings = [brentq(lambda x: abs(at(x)) - 1, f[k], f[k + 1], xtol=1e-9 * f[k])
+                     for k in np.flatnonzero(above[:-1] != above[1:])]  # fmt: skip
+        # 180° + ∠L, in (-180°, 180°]
+        phase_margins.append(min(np.degrees(np.angle(-at(x))) for x in crossings) if crossings else None)
+        k = int(np.argmax(np.abs(1 / (1 + h))))
+        around = (f[max(k - 1, 0)], f[min(k + 1, len(f) - 1)])
+        peak = minimize_scalar(lambda x: -abs(1 / (1 + at(x))), bounds=around, method="bounded",
+                               options={"xatol": 1e-9 * f[k]})  # fmt: skip
+        peaks.append(float(20 * np.log10(max(-peak.fun, abs(1 / (1 + h[k]))))))
+    return stable, phase_margins, peaks
+
+
+def _holds(scenario: dict, key: str, value: float, criteria: dict) -> bool:
+    """Stable, phase margin and Ms within the criteria at both motors (:func:`_evaluate`)."""
+    stable, phase_margins, peaks = _evaluate(scenario, key, value)
+    return stable and all(
+        pm is not None and pm >= criteria["phase_margin_deg"] and ms <= criteria["sensitivity_peak_db"]
+        for pm, ms in zip(phase_margins, peaks, strict=True)
+    )
 
 
 def test_guidance_bounds_are_where_the_criteria_stop_holding() -> None:
@@ -95,6 +124,10 @@ def test_guidance_bounds_are_where_the_criteria_stop_holding() -> None:
     guide = tuning_guidance(scenario, points=9)
     criteria = guide["criteria"]
     assert guide["current"]["failed"] is None
+    pd = scenario["controller"]["pd"]["bandwidth_hz"]
+    stable, phase_margins, peaks = _evaluate(scenario, "controller.pd.bandwidth_hz", pd)  # as it is
+    assert stable and guide["current"]["phase_deg"] == pytest.approx(min(phase_margins), abs=1e-3)
+    assert guide["current"]["ms_db"] == pytest.approx(max(peaks), abs=1e-3)
     checked = 0
     for key, entry in guide["parameters"].items():
         assert _holds(scenario, key, entry["value"], criteria)

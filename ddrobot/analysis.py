@@ -541,6 +541,11 @@ def tracking_figure(
 TRACKING_HZ = (1.0, 2.0, 5.0)  # where analysis.json reports the tracking error
 
 
+def _diagonal_magnitude(h: np.ndarray) -> list[list[float]]:
+    """|H[f, i, i]| per frequency, then motor."""
+    return np.abs(np.diagonal(h, axis1=1, axis2=2)).tolist()
+
+
 def _loop(
     phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -762,13 +767,13 @@ def loop_analysis(
                         "without": tracking_response(system, freqs, compliance=np.zeros((n, n)))}  # fmt: skip
         at, off = (tracking_response(system, np.array(TRACKING_HZ), compliance=c)
                    for c in (None, np.zeros((n, n))))  # fmt: skip
+        unstable = _unstable(system)  # the responses are NaN: null in analysis.json
         tracking_summary[fb] = {
             "frequency_hz": list(TRACKING_HZ),
-            "link_rad_per_rad": np.abs(np.diagonal(at["link"], axis1=1, axis2=2)).tolist(),
-            "link_without_feedforward_rad_per_rad": np.abs(
-                np.diagonal(off["link"], axis1=1, axis2=2)
-            ).tolist(),
-            "wafer_m_per_rad": at["wafer"].tolist(),
+            "unstable": unstable,
+            "link_rad_per_rad": None if unstable else _diagonal_magnitude(at["link"]),
+            "link_without_feedforward_rad_per_rad": None if unstable else _diagonal_magnitude(off["link"]),
+            "wafer_m_per_rad": None if unstable else at["wafer"].tolist(),
         }
     _pole_figure(poles, folder / "poles.png")
     loop_figures(responses, freqs, folder, loops)

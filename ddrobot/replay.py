@@ -136,7 +136,7 @@ def replay(
 
     Returns the replayed time series and a summary (plain data).
     """
-    from ddrobot.simulation import build_robot, build_servo
+    from ddrobot.simulation import build_feedforward, build_robot, build_servo
 
     n = log.theta.shape[1]
     servo = build_servo(scenario, build_robot(scenario, controller=True))
@@ -158,14 +158,24 @@ def replay(
             summary["reference"] = "the scenario's trajectory, sampled at t - t[0]"
         else:
             summary["reference"] = "logged theta_ref, dtheta_ref, ddtheta_ref"
+        feedforward = build_feedforward(scenario, servo.motion.dynamics)
+        if feedforward.active:  # the rotor reference the servo tracks
+            ref = list(feedforward.rotor_reference(*ref, log.period))
+            summary["reference"] += ", with the scenario's compliance feedforward"
         out = servo.run(log.theta, *ref)
         estimates = out.velocity
         for name, values in (("tau", out.tau), ("v", out.v), ("d_hat", out.d_hat)):
             columns.update({f"{name}.m{i + 1}": values[:, i] for i in range(n)})
     else:
         v = log.columns("v")
-        summary["model_input"] = "logged v of the previous tick" if v is not None else "zero (no v columns)"
-        v_prev = np.zeros_like(log.theta) if v is None else np.vstack([np.zeros((1, n)), v[:-1]])
+        lag = 1 + servo.delay_samples  # the v of the torque that acted over the last period
+        summary["model_input"] = (
+            "logged v of the previous tick" if lag == 1 else f"logged v of {lag} ticks earlier (the delay)"
+        ) if v is not None else "zero (no v columns)"  # fmt: skip
+        if v is None:
+            v_prev = np.zeros_like(log.theta)
+        else:
+            v_prev = np.vstack([np.zeros((min(lag, len(v)), n)), v[:-lag]])
         estimates = servo.estimator.run(log.theta, v_prev)
     for name in ESTIMATE_NAMES:
         values = getattr(estimates, name)

@@ -249,3 +249,25 @@ def test_analysis_tracking_error_matches_the_loop_stepped_in_time():
     assert abs(s1 + 1j * c1 - expected) < 2e-3 * abs(expected)  # sin → Im of e^{jωt}: phasor (s + j c)
     no_ff = tracking_response(loop, np.array([f]), compliance=np.zeros((2, 2)))["link"][0, 0, 0]
     assert abs(no_ff - expected) > 0.1 * abs(expected)  # the feedforward matters at 3 Hz
+
+
+def test_distal_mode_rings_at_22_hz_in_the_encoder_signal():
+    from scipy.integrate import solve_ivp
+
+    s = sc.resolve(None, {"plant.flex.reading": "distal", "plant.flex.damping": 0.0, **QUIET})
+    plant = build_plant(s)
+    theta = plant.model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    y0 = plant.initial_state(theta)
+    y0[2:4] += np.array([1e-4, -1e-4])  # twist the distal spring, let go with the motors off
+    t = np.arange(0, 2.0, 2.5e-4)
+    sol = solve_ivp(lambda tt, y: plant.rhs(tt, y, np.zeros(2)), (0, t[-1]), y0, t_eval=t,
+                    method="DOP853", rtol=1e-10, atol=1e-13)  # fmt: skip
+    encoder = sol.y[0] - sol.y[0].mean()  # motor 1's rotor angle: what its encoder reads
+    spectrum = np.abs(np.fft.rfft(encoder * np.hanning(len(t)), 16 * len(t)))
+    freq = np.fft.rfftfreq(16 * len(t), t[1] - t[0])
+    band = (freq > 5) & (freq < 100)
+    peak = freq[band][np.argmax(spectrum[band])]
+    modes = plant.natural_frequencies(theta)["free"]
+    assert peak == pytest.approx(modes[0], abs=0.05)  # Hz: the 22 Hz free mode, a resonance the encoder sees
+    assert modes[0] == pytest.approx(22.0, rel=1e-9)
+    assert np.max(np.abs(encoder)) > 1e-6  # rad: the encoder moves (at the drive reading it would not)

@@ -141,7 +141,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     for name in ("metrics.json", "report.html"):  # an interrupted rerun must not look complete
         (Path(args.out) / name).unlink(missing_ok=True)
     with writing(args.out):
-        report = reproduce(args.out, workers=args.workers, progress=sys.stderr.isatty(), quick=args.quick)
+        report = reproduce(args.out, workers=args.workers, progress=sys.stderr.isatty(), quick=args.quick,
+                           overrides=args.set or [])  # fmt: skip
     metrics = json.loads((report.parent / "metrics.json").read_text())
     claims = metrics["claims"]
     ti, sv = claims["tracking_improvement"], claims["synthetic_vs_best_other"]
@@ -362,6 +363,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
     rep.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     rep.add_argument("--quick", action="store_true", help="skip the robustness grid and fair comparison")
+    rep.add_argument(
+        "--set", action="append", metavar="KEY=VALUE",
+        help="override a value of the paper's scenario, e.g. plant.flex.reading=distal",
+    )  # fmt: skip
     rep.set_defaults(func=_cmd_reproduce)
 
     an = sub.add_parser("analyze", help="frequency-domain view of the estimators and the loop")

@@ -45,6 +45,7 @@ __all__ = [
     "reproduce",
     "robust_tuning_summary",
     "robustness_jobs",
+    "combination_of",
     "study_base",
     "study_jobs",
     "study_summary",
@@ -372,12 +373,20 @@ STUDY_TUNINGS = {  # the shipped `ddrobot tune` result of each combination (expe
     ("paper", "distal"): "robust_tuning_distal_result",
     ("engineer", "distal"): "robust_tuning_distal_engineer_result",
 }
-PAPER_STUDY = ("paper", "drive")  # the main reproduction above
+
+
+def combination_of(scenario: dict[str, Any]) -> tuple[str, str]:
+    """The (protocol, reading) a scenario is run under: ``engineer`` with compliance feedforward."""
+    ff = scenario["controller"]["feedforward"]
+    protocol = "engineer" if ff["from_model"] or any(ff["compliance_s2"]) else "paper"
+    return protocol, scenario["plant"]["flex"]["reading"]
 
 
 def study_base(base: dict[str, Any], protocol: str, reading: str) -> dict[str, Any]:
-    """The paper's scenario under one protocol and one reading of the interfering mode."""
-    return sc.resolve(base, {**PROTOCOLS[protocol][1], **READINGS[reading][1]})
+    """``base`` (the paper's scenario) under one protocol and one reading of the interfering mode."""
+    plain = {"controller.feedforward.from_model": False, "controller.feedforward.compliance_s2": 0.0,
+             "plant.flex.reading": "drive", "controller.feedforward.reading": "drive"}  # fmt: skip
+    return sc.resolve(base, {**plain, **PROTOCOLS[protocol][1], **READINGS[reading][1]})
 
 
 def _study_key(protocol: str, reading: str) -> str:
@@ -386,10 +395,10 @@ def _study_key(protocol: str, reading: str) -> str:
 
 def study_jobs(base: dict[str, Any], quick: bool = False) -> list[Job]:
     """Every variant and (unless ``quick``) the fair-comparison grids of every combination but the
-    main one (which the reproduction runs anyway)."""
+    base's own (:func:`combination_of`; the main reproduction runs it)."""
     jobs = []
     for protocol, reading in STUDY_TUNINGS:
-        if (protocol, reading) == PAPER_STUDY:
+        if (protocol, reading) == combination_of(base):  # the main reproduction runs it
             continue
         key, scenario = _study_key(protocol, reading), study_base(base, protocol, reading)
         jobs += [Job(f"study:{key}|{v}", sc.resolve(scenario, {"controller.feedback": v})) for v in VARIANTS]
@@ -419,13 +428,13 @@ def study_summary(
 ) -> dict[str, Any]:
     """The claims, best-vs-best and robustly tuned rows of every protocol × reading combination.
 
-    ``main``: the main reproduction's variants, fair comparison and robust tuning (the paper's
-    protocol under the drive reading).
+    ``main``: the main reproduction's variants, fair comparison and robust tuning (the base's own
+    combination).
     """
     out: dict[str, Any] = {}
     for protocol, reading in STUDY_TUNINGS:
         key = _study_key(protocol, reading)
-        if (protocol, reading) == PAPER_STUDY:
+        if (protocol, reading) == combination_of(base):
             variants, fair, robust = main["variants"], main["fair"], main["robust"]
         else:
             variants = {v: results[f"study:{key}|{v}"] for v in VARIANTS}
@@ -470,18 +479,25 @@ def study_summary(
 
 
 def reproduce(
-    out: str | Path = "out/paper", workers: int | None = None, progress: bool = True, quick: bool = False
+    out: str | Path = "out/paper",
+    workers: int | None = None,
+    progress: bool = True,
+    quick: bool = False,
+    overrides: list[str] | dict[str, Any] = (),  # type: ignore[assignment]
 ) -> Path:
     """Run the paper's experiment and write figures, metrics.json and report.html into ``out``.
 
-    ``quick`` skips the robustness grid and the fair-comparison search (tests use it).
+    ``quick`` skips the robustness grid and the fair-comparison search (tests use it);
+    ``overrides`` (``--set``) change the paper's scenario, e.g. ``plant.flex.reading = "distal"``
+    to reproduce Figs. 4–7 and the claims under the distal reading of the mode.
     """
     from ddrobot.figures import write_figures
     from ddrobot.playback import write_html
 
     t0 = time.perf_counter()
     folder = Path(out)
-    base = sc.load(sc.PAPER_SCENARIO)
+    base = sc.load(sc.PAPER_SCENARIO, overrides)
+    own = combination_of(base)
     main = [Job(v, sc.resolve(base, {"controller.feedback": v}), folder / v) for v in VARIANTS]
     robust, rows = ([], []) if quick else robustness_jobs(base)
     fair = [] if quick else fair_jobs(base)
@@ -510,7 +526,7 @@ def reproduce(
         fair_result = fair_comparison(
             grid_runs, variants["model-correction"], linear, variants["conventional"]
         )
-    robust = robust_tuning_summary()
+    robust = robust_tuning_summary(sc.EXPERIMENTS / STUDY_TUNINGS[own])  # shipped for this combination
     studies = study_summary(results, base, {"variants": variants, "fair": fair_result, "robust": robust})
     cutoff = base["controller"]["filter"]["cutoff_hz"]
     freqs = np.logspace(-0.5, np.log10(0.45 * base["controller"]["rate_hz"]), 300)
@@ -528,6 +544,8 @@ def reproduce(
     metrics = {
         "schema": "ddrobot.reproduce/1",
         "scenario": str(sc.PAPER_SCENARIO),
+        "overrides": list(overrides) if not isinstance(overrides, dict) else overrides,
+        "combination": "/".join(own),
         "variants": variants,
         "claims": claims,
         "headline": headline(claims, fair_result, robust) + study_headline(studies),

@@ -271,3 +271,35 @@ def test_distal_mode_rings_at_22_hz_in_the_encoder_signal():
     assert peak == pytest.approx(modes[0], abs=0.05)  # Hz: the 22 Hz free mode, a resonance the encoder sees
     assert modes[0] == pytest.approx(22.0, rel=1e-9)
     assert np.max(np.abs(encoder)) > 1e-6  # rad: the encoder moves (at the drive reading it would not)
+
+
+# ------------------------------------------------------------------ the four combinations
+def test_every_combination_is_reached_from_any_base():
+    from ddrobot.reproduce import STUDY_TUNINGS, combination_of, study_base
+
+    for start in ({}, {"controller.feedforward.compliance_s2": 3e-5, "plant.flex.reading": "distal"}):
+        base = sc.resolve(None, start)
+        for protocol, reading in STUDY_TUNINGS:
+            scenario = study_base(base, protocol, reading)
+            assert combination_of(scenario) == (protocol, reading)
+            assert scenario["controller"]["feedforward"]["reading"] == reading  # the model reads it too
+
+
+def test_the_study_headline_follows_the_numbers():
+    from ddrobot.claims import study_headline
+
+    def study(rms: float, robust_ratio: float) -> dict:
+        claim = {"rms": [rms, rms], "peak": [rms, rms], "holds": rms >= 10, "peak_holds": rms >= 5}
+        wafer = {"rms": rms, "peak": rms, "holds": rms >= 10, "peak_holds": rms >= 5}
+        robust = {"ratio": robust_ratio, "best_other": "notch",
+                  "variants": {"model-correction": {}, "notch": {}}}  # fmt: skip
+        cases = [{"model-correction": 1.0, "notch": 2.0}, {"model-correction": 3.0, "notch": 2.0}]
+        return {"claims": {"tracking_improvement": claim, "tracking_improvement_wafer": wafer},
+                "robust_tuning": robust, "robust_cases": cases}  # fmt: skip
+
+    lines = study_headline({"paper/drive": study(20.0, 0.5), "engineer/distal": study(3.0, 2.0)})
+    assert "at the rotor under paper/drive;" in lines[0] and "at the wafer under paper/drive" in lines[0]
+    assert "paper/drive 20×, engineer/distal 3×" in lines[1]
+    assert "paper/drive: model correction 2× worse than notch" in lines[-1]
+    assert "engineer/distal: model correction 2× better than notch" in lines[-1]
+    assert "lowest in 1 of 2 cases" in lines[-1]

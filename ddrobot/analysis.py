@@ -513,6 +513,10 @@ def compliance_figure(
     _save(fig, path)
 
 
+TRACKING_HZ = (1.0, 2.0, 5.0)  # where analysis.json reports the tracking error
+TRACKING_BAND_HZ = 50.0  # tracking.png's upper frequency
+
+
 def tracking_figure(
     tracking: dict[str, dict[str, dict[str, np.ndarray]]], freqs_hz: np.ndarray, path: Path
 ) -> None:
@@ -524,6 +528,10 @@ def tracking_figure(
     import matplotlib.pyplot as plt
 
     fig, (link, wafer) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    band = freqs_hz <= TRACKING_BAND_HZ  # a reference's band: beyond it C θ̈r amplifies as ω²
+    freqs_hz = freqs_hz[band]
+    tracking = {name: {k: {"link": v["link"][band], "wafer": v["wafer"][band]} for k, v in cases.items()}
+                for name, cases in tracking.items()}  # fmt: skip
     for name, cases in tracking.items():
         line = link.loglog(freqs_hz, np.abs(cases["with"]["link"][:, 0, 0]), label=name)[0]
         link.loglog(freqs_hz, np.abs(cases["without"]["link"][:, 0, 0]), color=line.get_color(), ls="--")
@@ -536,9 +544,6 @@ def tracking_figure(
                    "feedforward, dashed: without)", fontsize=9)  # fmt: skip
     link.legend(fontsize=8)
     _save(fig, path)
-
-
-TRACKING_HZ = (1.0, 2.0, 5.0)  # where analysis.json reports the tracking error
 
 
 def _diagonal_magnitude(h: np.ndarray) -> list[list[float]]:

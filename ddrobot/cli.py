@@ -237,6 +237,15 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
                 f"overshoot {r['overshoot_pct']:.1f} %, rise {num([r['rise_time_ms']], '.1f')} ms, "
                 f"settles into 2 % in {num([r['settling_time_ms']], '.0f')} ms")  # fmt: skip
         print(f"{name:<17} {text}")
+    print("tracking a 2 Hz motor-1 reference, |link error| per rad (computed-torque feedforward; compliance "
+          "feedforward as the scenario has it / without):")  # fmt: skip
+    for name, tr in summary["tracking"].items():
+        if tr["unstable"]:
+            print(f"{name:<17} linearly unstable")
+            continue
+        i = tr["frequency_hz"].index(2.0)
+        with_ff, without = tr["link_rad_per_rad"][i][0], tr["link_without_feedforward_rad_per_rad"][i][0]
+        print(f"{name:<17} {with_ff:.2e} / {without:.2e}")
     guide = summary["guidance"]
     crit = guide["criteria"]
     print(f"tuning guidance for {guide['variant']} (stable, phase margin ≥ {crit['phase_margin_deg']:g}°, "
@@ -244,7 +253,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     for line in guide["statements"]:
         print(f"  - {line}")
     print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png, loop.png, sensitivity.png, "
-          "compliance.png, steps.png")
+          "compliance.png, steps.png, tracking.png")
     return 0
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ci_tools import unavailable
 
 from ddrobot import fast_loop as fl
 from ddrobot import kernels
@@ -65,7 +66,7 @@ def test_compiled_dynamics_equal_pinocchio(name: str, model: RobotModel) -> None
 def test_double_pendulum_feels_gravity_in_the_kernel() -> None:
     path = _robots() / "double_pendulum_description/urdf/double_pendulum.urdf"
     if not path.exists():
-        pytest.skip("example-robot-data ships no double pendulum")
+        unavailable("example-robot-data ships no double pendulum")
     model = RobotModel.from_urdf(path)
     tree, work = tree_of(model), kernels.workspace(tree_of(model))
     m, h = np.empty((2, 2)), np.empty(2)

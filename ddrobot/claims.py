@@ -368,9 +368,12 @@ def study_headline(studies: dict[str, Any]) -> list[str]:
             if row.get("model-correction") is not None
             and all(row.get(v) is None or row["model-correction"] <= row[v] for v in r["variants"])
         )  # fmt: skip
+        borrowed = [n for n, v in r["variants"].items() if v.get("from_paper_tuning")]
+        note = f" ({', '.join(borrowed)}: the paper protocol's tuning, C = 0, beat its own search)"
+        note = note if borrowed else ""
         robust.append(
             f"{k}: model correction {factor:.2g}× {verdict} than {r['best_other']} in the worst case, "
-            f"lowest in {wins} of {len(s.get('robust_cases', []))} cases"
+            f"lowest in {wins} of {len(s.get('robust_cases', []))} cases{note}"
         )
     if robust:
         lines.append("Robustly tuned (worst-case wafer RMS over the plant cases): " + "; ".join(robust) + ".")

@@ -333,7 +333,12 @@ def _studies_section(studies: dict[str, Any] | None) -> str:
             robust_rows.append([html.escape(key), "no tuning result", "", "", ""])
             continue
         names = list(robust["variants"])
-        cells = ", ".join(f"{html.escape(n)} {fmt(robust['variants'][n]['objective'], 1e3)}" for n in names)
+        cells = ", ".join(
+            f"{html.escape(n)} {fmt(robust['variants'][n]['objective'], 1e3)}"
+            + (" (the paper protocol's tuning, C = 0)" if robust["variants"][n].get("from_paper_tuning")
+               else "")  # fmt: skip
+            for n in names
+        )
         feasible = ", ".join(
             f"{robust['variants'][n]['feasible']}/{robust['variants'][n]['trials']}" for n in names
         )

@@ -323,10 +323,7 @@ def robust_tuning_summary(folder: str | Path | None = None) -> dict[str, Any] | 
     keys = ("objective", "phase_margin_min_deg", "gain_margin_min_db", "sensitivity_peak_max_db", "feasible",
             "trials", "params", "scenario")  # fmt: skip
     variants = {name: {k: entry.get(k) for k in keys} for name, entry in data["variants"].items()}
-    others = {n: v["objective"] for n, v in variants.items()
-              if n != "model-correction" and v["objective"] is not None}  # fmt: skip
-    mc = variants.get("model-correction", {}).get("objective")
-    best_other = min(others, key=others.get) if others else None
+    best_other, ratio = _ranking(variants)
     limits = data["constraints"]
     text = [f"phase margin ≥ {limits['phase_margin_deg']:g}°" if "phase_margin_deg" in limits else "",
             f"Ms ≤ {limits['sensitivity_peak_db']:g} dB" if "sensitivity_peak_db" in limits else "",
@@ -348,8 +345,18 @@ def robust_tuning_summary(folder: str | Path | None = None) -> dict[str, Any] | 
         "complete": data.get("complete"),
         "variants": variants,
         "best_other": best_other,
-        "ratio": None if best_other is None or not mc else others[best_other] / mc,
+        "ratio": ratio,
     }
+
+
+def _ranking(variants: dict[str, dict[str, Any]]) -> tuple[str | None, float | None]:
+    """The tuned loop other than model correction with the lowest objective, and its objective over
+    model correction's (> 1: model correction is better)."""
+    others = {n: v["objective"] for n, v in variants.items()
+              if n != "model-correction" and v["objective"] is not None}  # fmt: skip
+    mc = variants.get("model-correction", {}).get("objective")
+    best_other = min(others, key=others.get) if others else None
+    return best_other, None if best_other is None or not mc else others[best_other] / mc
 
 
 def _linear(scenario: dict[str, Any]) -> dict[str, Any]:
@@ -475,7 +482,29 @@ def study_summary(
             "robust_tuning": robust,
             "robust_cases": _case_table(robust),
         }
+    for reading in READINGS:
+        _best_of_both(out[_study_key("engineer", reading)], out[_study_key("paper", reading)])
     return out
+
+
+def _best_of_both(engineer: dict[str, Any], paper: dict[str, Any]) -> None:
+    """The engineer's protocol tunes C from 0 up, so the paper protocol's tuning of a loop (C = 0,
+    same cases and constraints) is a candidate of its search too: where that search found worse,
+    the loop's robust row and per-case column are the paper protocol's, marked ``from_paper_tuning``."""
+    eng, pap = engineer["robust_tuning"], paper["robust_tuning"]
+    keys = ("plant.payload.mass", "plant.flex.frequency_hz", "controller.model.mass_scale")
+    cases = [[row.get(k) for k in keys] for row in engineer["robust_cases"]]
+    if eng is None or pap is None or cases != [[row.get(k) for k in keys] for row in paper["robust_cases"]]:
+        return
+    for name, entry in eng["variants"].items():
+        theirs = pap["variants"].get(name, {})
+        if theirs.get("objective") is None or (entry["objective"] is not None
+                                                and entry["objective"] <= theirs["objective"]):  # fmt: skip
+            continue
+        eng["variants"][name] = {**theirs, "from_paper_tuning": True, "searched": entry["objective"]}
+        for row, other in zip(engineer["robust_cases"], paper["robust_cases"], strict=True):
+            row[name] = other.get(name)
+    eng["best_other"], eng["ratio"] = _ranking(eng["variants"])
 
 
 def reproduce(

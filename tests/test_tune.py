@@ -225,19 +225,34 @@ def test_cli_bad_spec_exits_2_with_one_line(tmp_path: Path, capsys) -> None:
     assert "--trials" in capsys.readouterr().err
 
 
-def test_the_shipped_spec_parses_and_the_shipped_result_reads() -> None:
-    spec = load_spec(sc.EXPERIMENTS / "robust_tuning.toml")
-    assert spec.variants == ("raw", "conventional", "observer", "model-correction", "notch")
+SHIPPED = {  # spec → (reading of the mode, compliance feedforward tuned)
+    "robust_tuning": ("drive", False),
+    "robust_tuning_engineer": ("drive", True),
+    "robust_tuning_distal": ("distal", False),
+    "robust_tuning_distal_engineer": ("distal", True),
+}
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_the_shipped_spec_parses_and_the_shipped_result_reads(name: str) -> None:
+    spec = load_spec(sc.EXPERIMENTS / f"{name}.toml")
+    assert spec.variants == ("conventional", "model-correction", "notch")
     masses = {c.scenario["plant"]["payload"]["mass"] for c in spec.cases}
     modes = {c.scenario["plant"]["flex"]["frequency_hz"] for c in spec.cases}
     scales = {c.scenario["controller"]["model"]["mass_scale"] for c in spec.cases}
+    readings = {c.scenario["plant"]["flex"]["reading"] for c in spec.cases}
     assert (min(masses), max(masses), min(modes), max(modes)) == (0.0, 1.0, 15.0, 35.0)
     assert (min(scales), max(scales)) == (0.85, 1.15)
-    result = tune.read_tuning()
+    reading, feedforward = SHIPPED[name]
+    assert readings == {reading}
+    assert ("controller.feedforward.compliance_s2" in {p.key for p in spec.parameters}) is feedforward
+    folder = sc.EXPERIMENTS / f"{name}_result"
+    result = tune.read_tuning(folder)
     assert result["complete"] and set(result["variants"]) == set(spec.variants)
-    scenario = tune.tuned_scenario("model-correction")
+    scenario = tune.tuned_scenario("model-correction", folder)
     params = result["variants"]["model-correction"]["params"]
-    assert all(sc.get(scenario, k) == pytest.approx(v) for k, v in params.items())
+    for key, value in params.items():  # a per-motor key holds the tuned value for every motor
+        assert np.allclose(sc.get(scenario, key), value, rtol=1e-12), key
 
 
 def test_cma_es_finds_the_same_optimum_in_two_dimensions(tmp_path: Path) -> None:

@@ -58,20 +58,23 @@ WAFER_DISK_RADIUS = 0.1  # m: a payload's inertia is that of a 200 mm disk of it
 ROTATIONAL = {"kind": "rotational", "radius": 0.45, "direction_start": 0.0, "direction_end": math.pi / 2}
 # Earlier searches put both baselines' optimum on the grid's edge (PD 12 Hz of {4, 8, 12}, then
 # PD 20 and 24 Hz of {8, ..., 20} and {12, ..., 24}; cutoff 60 and 80 Hz of {15, 30, 60} and
-# {40, 60, 80}); a probe at PD 28 Hz, cutoff 60 Hz, was worse than 24 Hz and PD 40 Hz or cutoff
-# 120 Hz saturated. This grid brackets the optimum; DOB 0 (off) is its natural lower edge.
+# {40, 60, 80}); under the drive reading a probe at PD 28 Hz, cutoff 60 Hz, was worse than 24 Hz
+# and PD 40 Hz or cutoff 120 Hz saturated. The distal reading has no 330 Hz resonance and puts the
+# optimum higher (PD 28 Hz, cutoff 100 Hz on a grid that ended there), so the grid reaches PD 40 Hz
+# and cutoff 200 Hz; DOB 0 (off) is its natural lower edge.
 FAIR_GRID = {
-    "controller.pd.bandwidth_hz": [16.0, 20.0, 24.0, 28.0],
+    "controller.pd.bandwidth_hz": [16.0, 20.0, 24.0, 28.0, 32.0, 40.0],
     "controller.dob.bandwidth_hz": [0.0, 2.5],
-    "controller.filter.cutoff_hz": [40.0, 60.0, 80.0, 100.0],
+    "controller.filter.cutoff_hz": [40.0, 60.0, 80.0, 100.0, 140.0, 200.0],
 }
 # Model correction's own grid, for the best-vs-best comparison: a search over PD 8–32 Hz, DOB
 # 0–20 Hz and cutoff 10–60 Hz found a flat optimum near PD 20–24 Hz, DOB 5–15 Hz, cutoff 20–40 Hz
-# (observer at its 40 Hz default); this grid brackets it.
+# (observer at its 40 Hz default) under the drive reading; the distal reading and the compliance
+# feedforward moved it to the edges of that box, so the grid is one step wider on each.
 FAIR_GRID_MODEL_CORRECTION = {
-    "controller.pd.bandwidth_hz": [16.0, 20.0, 24.0],
-    "controller.dob.bandwidth_hz": [5.0, 10.0, 15.0],
-    "controller.filter.cutoff_hz": [20.0, 30.0, 40.0],
+    "controller.pd.bandwidth_hz": [16.0, 20.0, 24.0, 28.0, 32.0],
+    "controller.dob.bandwidth_hz": [5.0, 10.0, 15.0, 20.0],
+    "controller.filter.cutoff_hz": [20.0, 30.0, 40.0, 60.0],
 }
 FAIR_GRIDS = {"conventional": FAIR_GRID, "notch": FAIR_GRID, "model-correction": FAIR_GRID_MODEL_CORRECTION}
 # Load-torque variation, which the paper names among the disturbances without giving values: the

@@ -325,7 +325,11 @@ def _studies_section(studies: dict[str, Any] | None) -> str:
         fair = st.get("fair_comparison") or {}
         conv, mc = fair.get("conventional") or {}, fair.get("model-correction") or {}
         missing = "none admissible" if fair else "not run (--quick)"
-        points = [_grid_point(f["best"]) if f.get("best") else missing for f in (conv, mc)]
+        points = [
+            (_grid_point(f["best"]) + (" (grid edge)" if f.get("best_on_grid_edge") else "")) if f.get("best")
+            else missing
+            for f in (conv, mc)
+        ]  # fmt: skip
         best_rows.append([html.escape(key), *points, fmt(conv.get("ratio_best_vs_best")),
                           fmt(conv.get("wafer_ratio_best_vs_best"))])  # fmt: skip
         robust = st.get("robust_tuning")

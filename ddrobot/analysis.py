@@ -172,13 +172,13 @@ def linear_system(
 
     phi, gamma = zoh(lin["b"])
     delay = scenario["controller"]["delay_samples"]
-    a, b, cmd, reference = _loop(phi, gamma, servo, lin["theta0"], n, delay)
+    a, b, cmd, v_input = _loop(phi, gamma, servo, lin["theta0"], n, delay)
     load = np.zeros((len(a), n))
     load[: len(y0)] = zoh(b_load)[1]
     link = np.asarray(linear.link_angle(np.arange(len(y0))))
     gains = servo.motion.gains
     kp, kd = np.broadcast_to(gains.kp, (n,)), np.broadcast_to(gains.kd, (n,))
-    v_input = reference / np.where(kp > 0, kp, 1.0)  # R = (B M̂ + E_v) Kp, column by column
+    reference = v_input * kp[None, :]  # a reference θr adds Kp θr to v
     ff = build_feedforward(scenario, servo.motion.dynamics).compliance
     jacobian = lin["plant"].model.jacobian(lin["theta0"])
     return LinearLoop(a, b, cmd, load, reference, link, jacobian, servo.dt, v_input, kp, kd, ff)
@@ -556,9 +556,9 @@ def _loop(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The servo's linear discrete law around the plant (Φ, Γ, rotor angles first), cut at the
     torque commands: X⁺ = A X + B w with w the torque entering the delay line (the plant without
-    delay), and the controller's commands τ = C X. The closed loop is A + B C. A motor-angle
-    reference θr (no feedforward) adds Kp θr to v, hence R θr = (B M̂ Kp + E_v Kp) θr to X⁺, with
-    E_v the rows of v_prev: returned as the fourth matrix R."""
+    delay), and the controller's commands τ = C X. The closed loop is A + B C. An acceleration u
+    added to v adds (B M̂ + E_v) u to X⁺, with E_v the rows of v_prev: returned as the fourth
+    matrix (a motor-angle reference θr without feedforward is u = Kp θr)."""
     est, motion = servo.estimator, servo.motion
     select = FEEDBACK_VARIANTS.index(est.feedback)
     blocks = [_channel(est.discrete, i) for i in range(n)]
@@ -625,9 +625,9 @@ def _loop(
         b[sl[0]] = gamma
     big[sl[0], sl[0]] += phi
     big[sl[3]] += l_v
-    reference = b @ motion.dynamics.mass_matrix(theta0) @ np.diag(kp)
-    reference[sl[3]] += np.diag(kp)
-    return big, b, l_tau, reference
+    v_input = b @ motion.dynamics.mass_matrix(theta0)  # an acceleration added to v: τ = M̂ v ...
+    v_input[sl[3]] += np.eye(n)  # ... and v_prev
+    return big, b, l_tau, v_input
 
 
 def pole_summary(poles: np.ndarray, dt: float, worst: int = 3) -> dict[str, Any]:

@@ -63,7 +63,8 @@ class ServoController:
     motion : MotionController
         Computed-torque controller (with its optional disturbance observer).
     delay_samples : int
-        Computation delay between a torque's computation and its application, servo periods (≥ 0).
+        The computation delay between a torque's computation and its application that the servo
+        accounts for, servo periods (≥ 0; 0: the observers get the v of the previous tick).
     """
 
     estimator: VelocityEstimator

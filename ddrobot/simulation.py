@@ -336,6 +336,11 @@ def run_compiled_loop(
     n, n_ticks = plant.n, len(ref.t)
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise InputError(f"sim.substeps: {substeps!r} is not allowed; a whole number ≥ 1")
+    if servo.delay_samples not in (0, delay):
+        raise InputError(
+            f"controller.delay_samples: the servo accounts for {servo.delay_samples} periods of delay, the "
+            f"loop has {delay}; they must agree (or the servo accounts for none)"
+        )
     pk, sk = fl.plant_kernel(plant), fl.servo_kernel(servo, n)
     y = plant.initial_state(ref.theta[0])
     noise = fl.noise_stream(encoder, n_ticks, n)

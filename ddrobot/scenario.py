@@ -208,7 +208,8 @@ def resolve(
     ranges (:mod:`ddrobot.ranges`) are InputErrors, raised before anything runs.
 
     ``overrides`` is a list of ``key=value`` strings or a mapping ``{"section.key": value}``.
-    A relative ``robot.urdf`` is resolved against ``base_dir``.
+    A relative ``robot.urdf`` from ``data`` (a scenario file's) is resolved against ``base_dir``;
+    one given as an override (``--set``) against the working directory.
     """
     data = copy.deepcopy(data or {})
     items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides)
@@ -226,10 +227,12 @@ def resolve(
     for layer in layers:
         _merge(scenario, layer, ())
     urdf = scenario["robot"]["urdf"]
+    robots = [layer.get("robot") for layer in layers[1:]]
+    overridden = any(isinstance(r, dict) and "urdf" in r for r in robots)  # then relative to the cwd
     if urdf:
         try:
             p = Path(urdf).expanduser()
-            if not p.is_absolute() and base_dir is not None:
+            if not p.is_absolute() and base_dir is not None and not overridden:
                 p = Path(base_dir) / p
             scenario["robot"]["urdf"] = str(p.resolve())
         except (OSError, RuntimeError, ValueError) as exc:  # a NUL byte, an unknown ~user, a loop

@@ -159,3 +159,22 @@ def test_info_writes_payload_urdf(cli, tmp_path: Path) -> None:
     np.testing.assert_allclose(reloaded["mass_matrix"], in_memory["mass_matrix"], rtol=1e-12)
     assert reloaded["payload"] == {"mass": 0.5, "inertia": 2.5e-3}
     assert cli("info", "--write-urdf", str(tmp_path / "x.urdf")).returncode == 2
+
+
+def test_a_relative_urdf_is_relative_to_where_it_was_given(tmp_path, monkeypatch):
+    """--set robot.urdf=heavy.urdf is relative to the working directory; a relative robot.urdf inside
+    a scenario file stays relative to that file (the README's tour: write a URDF, then simulate it)."""
+    from ddrobot import scenario as sc
+    from ddrobot.urdf_io import BUNDLED_URDF
+
+    here, there = tmp_path / "here", tmp_path / "scenarios"
+    here.mkdir()
+    there.mkdir()
+    for folder in (here, there):
+        (folder / "arm.urdf").write_text(BUNDLED_URDF.read_text())
+    (there / "s.toml").write_text('[robot]\nurdf = "arm.urdf"\n')
+    monkeypatch.chdir(here)
+    assert sc.load(there / "s.toml")["robot"]["urdf"] == str((there / "arm.urdf").resolve())
+    overridden = sc.load(there / "s.toml", ["robot.urdf=arm.urdf"])["robot"]["urdf"]
+    assert overridden == str((here / "arm.urdf").resolve())
+    assert sc.load(None, ["robot.urdf=arm.urdf"])["robot"]["urdf"] == str((here / "arm.urdf").resolve())

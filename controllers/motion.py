@@ -16,7 +16,11 @@ __all__ = ["Dynamics", "Gains", "MotionController", "MotionOutput", "MotionState
 
 
 class Dynamics(Protocol):
-    """The controller's rigid-body model in motor coordinates (any object with these methods)."""
+    """The controller's rigid-body model in motor coordinates (any object with these methods).
+
+    An object that also has ``gravity(theta)`` (N m, shape (n,)) gets gravity compensated:
+    the nonlinear effects h + g, Pinocchio's ``nle``.
+    """
 
     def mass_matrix(self, theta: np.ndarray) -> np.ndarray:
         """Inertia matrix M(theta) (kg m², shape (n, n)) at motor angles ``theta`` (rad)."""
@@ -93,7 +97,7 @@ class MotionState:
 class MotionController:
     """Computed-torque motion controller of Fig. 3, eqs. (8)-(9)::
 
-        tau = M(theta) v + h(theta, dtheta_s)
+        tau = M(theta) v + h(theta, dtheta_s) + g(theta)
         v   = ddtheta_r + kp (theta_r - theta) + kd (dtheta_r - dtheta_s) - d_hat
 
     with theta the encoder angle, dtheta_s the feedback velocity and d_hat the disturbance
@@ -102,7 +106,8 @@ class MotionController:
     Parameters
     ----------
     dynamics : Dynamics
-        Any object with ``mass_matrix(theta)`` and ``bias(theta, dtheta)``.
+        Any object with ``mass_matrix(theta)`` and ``bias(theta, dtheta)``; with ``gravity(theta)``
+        too, g(theta) is compensated (0 for the horizontal wafer handler).
     gains : Gains
         PD gains per motor.
     dob : DisturbanceObserver, optional
@@ -174,6 +179,9 @@ class MotionController:
             v = v - d_hat
         mass = self.dynamics.mass_matrix(theta)
         bias = self.dynamics.bias(theta, dtheta_s)
+        gravity = getattr(self.dynamics, "gravity", None)
+        if gravity is not None:
+            bias = bias + gravity(theta)
         tau = mass @ v + bias
         limit = self.torque_limit
         saturated = np.zeros(v.shape, dtype=bool) if limit is None else np.abs(tau) > limit

@@ -646,8 +646,8 @@ def servo_step(
     else:
         for i in range(n):
             signals[2, i] = 0.0
-    _mass_and_bias_at(sk.tree, theta, 0, signals[3], 0, False, sc.mass, sc.nle, sc.body, sc.column,
-                      sc.vectors)  # fmt: skip
+    _mass_and_bias_at(sk.tree, theta, 0, signals[3], 0, True, sc.mass, sc.nle, sc.body, sc.column,
+                      sc.vectors)  # fmt: skip  # M̂ and ĥ + ĝ: the controller's model compensates gravity
     any_saturated = False
     for i in range(n):
         acc = 0.0

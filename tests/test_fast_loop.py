@@ -245,3 +245,35 @@ def test_a_batch_of_eight_equals_eight_single_runs(monkeypatch: pytest.MonkeyPat
     groups = batches(cases, workers=2)
     assert sum(len(g) for g in groups) == 9
     assert all(len({arm_key(c.scenario) for c in g}) == 1 for g in groups)
+
+
+def test_the_controller_compensates_gravity_in_both_engines() -> None:
+    """On the double pendulum (gravity in its joint plane), holding still at θ0 with no error the
+    computed torque is g(θ0), Pinocchio's computeGeneralizedGravity, in the readable step and in
+    the servo kernel (1e-12)."""
+    import dataclasses
+
+    import pinocchio as pin
+
+    path = _robots() / "double_pendulum_description/urdf/double_pendulum.urdf"
+    if not path.exists():
+        unavailable("example-robot-data's double pendulum is not installed")
+    model = RobotModel.from_urdf(path)
+    scenario = sc.resolve(sc.load(), {"controller.dob.bandwidth_hz": 0.0, "controller.feedback": "observer"})
+    servo = build_servo(scenario, model)
+    servo = dataclasses.replace(servo, motion=dataclasses.replace(servo.motion, torque_limit=None))
+    theta0 = np.array([0.7, -0.4])
+    g = pin.computeGeneralizedGravity(model.pin_model, model.pin_model.createData(), theta0)
+    assert np.max(np.abs(g)) > 0.1  # N m: a real load
+    n_ticks = 50
+    theta = np.tile(theta0, (n_ticks, 1))
+    zero = np.zeros((n_ticks, 2))
+    state = servo.reset(theta0)
+    readable = np.array([servo.step(state, theta[k], theta[k], zero[k], zero[k]).tau for k in range(n_ticks)])
+    np.testing.assert_allclose(readable, np.tile(g, (n_ticks, 1)), rtol=1e-12, atol=1e-12)
+    sk = fl.servo_kernel(servo, 2)
+    state = servo.reset(theta0)
+    ref = np.ascontiguousarray(np.stack([theta, zero, zero]))
+    _, signals, _ = kernels.servo_replay(sk, np.array(state.estimator.buffer), np.zeros((2, 3)),
+                                         np.array(state.motion.v_prev), theta, ref)  # fmt: skip
+    np.testing.assert_allclose(signals[:, 1], readable, rtol=0, atol=1e-12)

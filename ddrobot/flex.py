@@ -25,10 +25,7 @@ import scipy.linalg
 from ddrobot.errors import InputError
 from ddrobot.model import RobotModel
 
-__all__ = ["READINGS", "FlexibleDrive", "free_modes", "locked_rotor_modes", "sides"]
-
-READINGS = ("drive", "distal")
-"""Where the spring of the interfering mode sits (``plant.flex.reading``; see the module docstring)."""
+__all__ = ["FlexibleDrive", "free_modes", "locked_rotor_modes", "sides"]
 
 
 def sides(model: RobotModel, distal: float | None) -> tuple[RobotModel | None, RobotModel]:

@@ -40,6 +40,7 @@ __all__ = [
     "MIN_RTOL",
     "PER_MOTOR",
     "RADII",
+    "READINGS",
     "RANGES",
     "Range",
     "allowed",
@@ -164,6 +165,9 @@ RANGES: dict[str, Range] = {
     "sim.max_velocity": _pos("rad/s"),
     "sim.max_twist": _pos("rad"),
 }
+# Where the spring of the interfering mode sits (plant.flex.reading, controller.feedforward.reading;
+# ddrobot/flex.py): the drive's locked-rotor mode, or a distal mode the encoder sees.
+READINGS = ("drive", "distal")
 # Keys holding one value per motor (a list); every other key holds one number.
 PER_MOTOR = (
     "robot.rotor_inertia", "plant.flex.stiffness", "plant.friction.coulomb", "plant.friction.viscous",
@@ -252,8 +256,6 @@ def _check_dependent(s: dict[str, Any]) -> None:
         raise InputError(
             f"plant.flex.stiffness: {stiffness!r} is not allowed; [] or {motors} values (one per motor)"
         )
-    from ddrobot.flex import READINGS
-
     for key in ("plant.flex.reading", "controller.feedforward.reading"):
         if _lookup(s, key)[1] not in READINGS:
             raise InputError(

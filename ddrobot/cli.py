@@ -467,7 +467,9 @@ def _stop_pool_workers() -> None:
             proc.terminate()
 
 
-WATCHDOG_S = 30.0  # s: a signal ends the process after this long even if its exception was lost
+# s: a signal ends the process after this long even if its exception was lost (one raised inside
+# numba's compiler or a finalizer can be); finished files are atomic, so nothing half-written stays
+WATCHDOG_S = 12.0
 
 
 def _on_signal(signum: int, frame: object) -> None:

@@ -30,14 +30,17 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{self.prog}: {message}")
 
 
-def _floats(field: str, n: int) -> Callable[[str], np.ndarray]:
+def _floats(field: str, n: int | None = None) -> Callable[[str], np.ndarray]:
+    """A parser of ``n`` (None: any number of) comma-separated finite numbers."""
+
     def parse(text: str) -> np.ndarray:
         try:
             values = np.array([float(v) for v in text.split(",")])
         except ValueError:
             values = np.array([])
-        if values.shape != (n,) or not np.all(np.isfinite(values)):
-            raise argparse.ArgumentTypeError(f"{field} {text!r} is not {n} comma-separated numbers")
+        if (n is not None and values.shape != (n,)) or not values.size or not np.all(np.isfinite(values)):
+            count = "" if n is None else f"{n} "
+            raise argparse.ArgumentTypeError(f"{field} {text!r} is not {count}comma-separated numbers")
         return values
 
     return parse
@@ -68,9 +71,20 @@ def _cmd_info(args: argparse.Namespace) -> int:
         with writing(Path(args.write_urdf).parent, "--write-urdf"):
             written = write_payload_urdf(payload, args.write_urdf, args.urdf)
         print(f"payload URDF written: {written}", file=sys.stderr)
-    model = RobotModel.from_urdf(args.urdf, payload=payload)
+    urdf, options = args.urdf, {}
+    if args.example is not None:
+        from ddrobot.examples import example
+
+        if urdf is not None:
+            raise InputError(f"--example: {args.example!r} is not allowed with --urdf; give one")
+        path, entry = example(args.example)
+        urdf, options = path, {"tool_frame": entry.tool_frame, "locked_joints": entry.locked_joints}
+    model = RobotModel.from_urdf(urdf, payload=payload, **options)
     if args.theta is not None and args.theta.shape != (model.nq,):
-        raise InputError(f"--theta: the robot has {model.nq} motors, got {args.theta.size} values")
+        raise InputError(
+            f"--theta: {args.theta.size} values is not allowed; the robot has {model.nq} motors "
+            f"({', '.join(model.motor_names)})"
+        )
     summary = model_summary(model, args.theta)
     print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
     return 0
@@ -83,18 +97,30 @@ def _summary_lines(metrics: dict) -> str:
     def opt(value: float | None, scale: float, unit: str) -> str:
         return "never" if value is None else f"{scale * value:.4g} {unit}"
 
+    n = len(metrics["tracking_error_rms"])
+    wafer = "wafer_error_peak_m" in metrics
+    point = "wafer" if wafer else "tool"
+    settling = metrics["settling_time_s" if wafer else "tool_settling_time_s"]
+    move_settle = metrics["move_and_settle_time_s" if wafer else "tool_move_and_settle_time_s"]
     lines = [
         f"feedback            {metrics['feedback']}"
         + (f"  DIVERGED at {metrics['diverged_at_s']:.4f} s" if metrics["diverged"] else ""),
-        f"tracking error RMS  {motors(metrics['tracking_error_rms'], 1e3, ' mrad')}  (motor 1, 2)",
+        f"tracking error RMS  {motors(metrics['tracking_error_rms'], 1e3, ' mrad (mm on a prismatic axis)')}"
+        f"  (motor 1 to {n})",
         f"tracking error peak {motors(metrics['tracking_error_peak'], 1e3, ' mrad')}",
-        f"wafer error peak    {metrics['wafer_error_peak_m'] * 1e3:.4g} mm",
-        f"settling (0.1 mm)   {opt(metrics['settling_time_s'], 1e3, 'ms after the move')}",
-        f"move and settle     {opt(metrics['move_and_settle_time_s'], 1.0, 's (±50 µm)')}",
+        f"{point} error peak    {metrics[f'{point}_error_peak_m'] * 1e3:.4g} mm"
+        + ("" if wafer else f" (frame of robot.tool_frame; RMS {metrics['tool_error_rms_m'] * 1e3:.4g} mm)"),
+        f"settling (0.1 mm)   {opt(settling, 1e3, 'ms after the move')}",
+        f"move and settle     {opt(move_settle, 1.0, 's (±50 µm)')}",
         f"peak twist          {motors(metrics['peak_twist_rad'], 1e3, ' mrad')}",
-        f"peak / RMS torque   {motors(metrics['peak_torque'])} / {motors(metrics['rms_torque'])} N m",
-        f"wafer acceleration  {metrics['peak_wafer_acceleration']:.3g} m/s² peak (slip above "
-        f"{metrics['wafer_acceleration_limit']:.3g}: {'SLIPS' if metrics['wafer_slip'] else 'ok'})",
+        f"peak / RMS torque   {motors(metrics['peak_torque'])} / {motors(metrics['rms_torque'])} N m (N)",
+    ]
+    if wafer:
+        lines.append(
+            f"wafer acceleration  {metrics['peak_wafer_acceleration']:.3g} m/s² peak (slip above "
+            f"{metrics['wafer_acceleration_limit']:.3g}: {'SLIPS' if metrics['wafer_slip'] else 'ok'})"
+        )
+    lines += [
         "velocity error RMS  "
         + "; ".join(f"{k} {motors(v, 1.0)}" for k, v in metrics["velocity_error_rms"].items())
         + " rad/s",
@@ -349,7 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="payload CG offset along the end effector from the wafer centre, m",
     )
     info.add_argument("--write-urdf", metavar="FILE", help="also write the URDF with this payload (yourdfpy)")
-    info.add_argument("--theta", type=_floats("--theta", 2), metavar="T1,T2", help="motor angles, rad")
+    info.add_argument("--example", metavar="NAME", help="a robot of example-robot-data (ur5, panda, ...)")
+    info.add_argument("--theta", type=_floats("--theta"), metavar="T1,T2,...",
+                      help="motor positions, one per motor (rad; m on a prismatic axis)")  # fmt: skip
     info.add_argument("--json", action="store_true", help="print JSON")
     info.set_defaults(func=_cmd_info)
 

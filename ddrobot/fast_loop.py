@@ -60,8 +60,8 @@ def plant_kernel(plant: Plant) -> PlantKernel:
         params[k.P_FRICTION], params[k.P_SMOOTHING] = 1.0, fr.smoothing
         rows[k.M_COULOMB], rows[k.M_VISCOUS] = _per_motor(fr.coulomb, n), _per_motor(fr.viscous, n)
     if rp is not None:
-        params[k.P_RIPPLE], params[k.P_CYCLES] = 1.0, rp.cycles_per_rev
-        rows[k.M_RIPPLE] = _per_motor(rp.amplitude, n)
+        params[k.P_RIPPLE] = 1.0
+        rows[k.M_RIPPLE], rows[k.M_WAVENUMBER] = _per_motor(rp.amplitude, n), _per_motor(rp.wavenumber, n)
     if ld is not None:
         params[k.P_LOAD], params[k.P_LOAD_START], params[k.P_LOAD_W] = 1.0, ld.start_s, ld.sine_frequency
         rows[k.M_LOAD_STEP] = _per_motor(ld.step, n)
@@ -107,7 +107,7 @@ def compile_kernels() -> float:
     from ddrobot.simulation import simulate
 
     t0 = time.perf_counter()
-    simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.01, "trajectory.settle_s": 0.0}))
+    simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0}))
     return time.perf_counter() - t0
 
 

@@ -8,7 +8,8 @@ is invalidated together whenever any of them changes.
 - The loop over ticks (``run_ticks``) with the encoder, computation delay, log and stop rules.
 
 Data comes in as NamedTuples of arrays built in :mod:`ddrobot.fast_dynamics` and
-:mod:`ddrobot.fast_loop`. Units: s, rad, rad/s, N m, kg m².
+:mod:`ddrobot.fast_loop`. Units: s, rad, rad/s, N m, kg m² for revolute joints; a prismatic
+joint's position, rate and force are in m, m/s and N (its rows and columns of M in kg m or kg).
 """
 
 from __future__ import annotations
@@ -43,11 +44,17 @@ HOT = {"cache": True, "_nrt": False}
 
 
 # columns of Tree.bodies
-_ROT, _POS, _AXIS, _SCALE, _OFFSET, _MASS, _COM, _INERTIA, _BODY_COLUMNS = 0, 9, 12, 15, 16, 17, 18, 21, 30
+_ROT, _POS, _AXIS, _SCALE, _OFFSET, _MASS, _COM, _INERTIA = 0, 9, 12, 15, 16, 17, 18, 21
+_KIND, _BODY_COLUMNS = 30, 31
+_REVOLUTE, _PRISMATIC = 0.0, 1.0  # values of Tree.bodies[:, _KIND]
+# columns of Work.body: rotation (0:9), velocities and accelerations / forces (9:21), then the
+# body's origin in its parent's frame (the placement's translation, plus the prismatic offset)
+_ORIGIN, _WORK_COLUMNS = 21, 24
 
 
 class Tree(NamedTuple):
-    """A fixed-base tree of revolute joints as plain arrays, body i = Pinocchio joint i + 1.
+    """A fixed-base tree of revolute and prismatic joints as plain arrays, body i = Pinocchio
+    joint i + 1.
 
     Few arrays on purpose: a kernel call passes every array of its arguments separately.
 
@@ -55,11 +62,14 @@ class Tree(NamedTuple):
     ----------
     links : int64 (nb, 2)
         Parent body index (-1 for the base) and index of the driving coordinate in q.
-    bodies : (nb, 30)
+    bodies : (nb, 31)
         Per body: joint placement rotation (row-major, 9) and translation (m, 3) in the parent's
-        frame (Pinocchio's ``jointPlacements``); unit joint axis (3); scaling and offset (rad) of
-        q_joint = scaling · q[index] + offset (1, 0 except for mimic joints); mass (kg); centre of
-        mass in the joint frame (m, 3); rotational inertia about it (kg m², row-major, 9).
+        frame (Pinocchio's ``jointPlacements``); unit joint axis (3); scaling and offset of
+        q_joint = scaling · q[index] + offset (1, 0 except for mimic joints; the offset in rad for
+        a revolute joint, m for a prismatic one); mass (kg); centre of mass in the joint frame
+        (m, 3); rotational inertia about it (kg m², row-major, 9); the joint's kind
+        (``_REVOLUTE`` 0: rotation about the axis, q in rad; ``_PRISMATIC`` 1: translation along
+        it, q in m).
     motor : (n, n + 1)
         T with q = T θ (motor coordinates), then the rotor inertia per motor (kg m²).
     gravity : (3,)
@@ -94,10 +104,29 @@ def _add(x: tuple[float, float, float], y0: float, y1: float, y2: float) -> tupl
 
 @nb.njit(cache=True, inline="always")
 def _kinematics(tree: Tree, vec: np.ndarray, body: np.ndarray) -> None:
-    """body[i, 0:9] = placement rotation · exp(axis · q_i) with q = vec[_Q]: body i's axes in its
-    parent's frame."""
+    """body i's axes in its parent's frame, body[i, 0:9], and its origin there, body[i, _ORIGIN:],
+    with q = vec[_Q]: placement rotation · exp(axis · q_i) and the placement's translation for a
+    revolute joint (q_i in rad); the placement rotation and translation + rotation · axis q_i for
+    a prismatic one (q_i in m)."""
     bodies, links = tree.bodies, tree.links
     for i in range(links.shape[0]):
+        if bodies[i, _KIND] == _PRISMATIC:
+            shift = bodies[i, _SCALE] * vec[_Q, links[i, 1]] + bodies[i, _OFFSET]
+            ux, uy, uz = bodies[i, _AXIS], bodies[i, _AXIS + 1], bodies[i, _AXIS + 2]
+            for r in range(3):
+                p0, p1, p2 = (
+                    bodies[i, _ROT + 3 * r],
+                    bodies[i, _ROT + 3 * r + 1],
+                    bodies[i, _ROT + 3 * r + 2],
+                )
+                body[i, 3 * r], body[i, 3 * r + 1], body[i, 3 * r + 2] = p0, p1, p2
+                body[i, _ORIGIN + r] = bodies[i, _POS + r] + shift * (p0 * ux + p1 * uy + p2 * uz)
+            continue
+        body[i, _ORIGIN], body[i, _ORIGIN + 1], body[i, _ORIGIN + 2] = (
+            bodies[i, _POS],
+            bodies[i, _POS + 1],
+            bodies[i, _POS + 2],
+        )
         angle = bodies[i, _SCALE] * vec[_Q, links[i, 1]] + bodies[i, _OFFSET]
         c, s = np.cos(angle), np.sin(angle)
         ux, uy, uz = bodies[i, _AXIS], bodies[i, _AXIS + 1], bodies[i, _AXIS + 2]
@@ -118,11 +147,12 @@ def _kinematics(tree: Tree, vec: np.ndarray, body: np.ndarray) -> None:
 
 @nb.njit(cache=True, inline="always")
 def _rnea(tree: Tree, vec: np.ndarray, gravity: bool, body: np.ndarray) -> None:
-    """vec[_NLE] = C(q, v) v (+ g(q)), v = vec[_V]: RNEA at zero acceleration, joint coordinates.
+    """vec[_NLE] = C(q, v) v (+ g(q)), v = vec[_V]: RNEA at zero acceleration, joint coordinates
+    (N m at a revolute joint, N at a prismatic one).
 
     ``body[i]`` holds the rotation from :func:`_kinematics` (0:9), then angular velocity ω,
     linear velocity, angular and linear acceleration (9:21), reused as the body force (linear,
-    angular) in 9:15 on the way back.
+    angular) in 9:15 on the way back, and the origin from :func:`_kinematics` (``_ORIGIN``).
     """
     bodies, links = tree.bodies, tree.links
     nb_ = links.shape[0]
@@ -130,7 +160,7 @@ def _rnea(tree: Tree, vec: np.ndarray, gravity: bool, body: np.ndarray) -> None:
         vec[_NLE, k] = 0.0
     for i in range(nb_):
         p = links[i, 0]
-        t0, t1, t2 = bodies[i, _POS], bodies[i, _POS + 1], bodies[i, _POS + 2]
+        t0, t1, t2 = body[i, _ORIGIN], body[i, _ORIGIN + 1], body[i, _ORIGIN + 2]
         if p < 0:
             w0 = w1 = w2 = v0 = v1 = v2 = al0 = al1 = al2 = 0.0
             if gravity:
@@ -151,12 +181,19 @@ def _rnea(tree: Tree, vec: np.ndarray, gravity: bool, body: np.ndarray) -> None:
             bodies[i, _AXIS + 2] * qd,
         )
         # into the child frame (x_child = rᵀ x_parent), plus the joint's motion S q̇
-        w0, w1, w2 = _add(_to_child(body, i, w0, w1, w2), sx, sy, sz)
-        v0, v1, v2 = _to_child(body, i, v0, v1, v2)
-        c0, c1, c2 = _cross(w0, w1, w2, sx, sy, sz)  # v × S q̇, angular part
-        al0, al1, al2 = _add(_to_child(body, i, al0, al1, al2), c0, c1, c2)
-        c0, c1, c2 = _cross(v0, v1, v2, sx, sy, sz)  # linear part
-        a0, a1, a2 = _add(_to_child(body, i, a0, a1, a2), c0, c1, c2)
+        if bodies[i, _KIND] == _PRISMATIC:  # S q̇ = (linear s, angular 0)
+            w0, w1, w2 = _to_child(body, i, w0, w1, w2)
+            v0, v1, v2 = _add(_to_child(body, i, v0, v1, v2), sx, sy, sz)
+            al0, al1, al2 = _to_child(body, i, al0, al1, al2)  # v × S q̇: angular part 0,
+            c0, c1, c2 = _cross(w0, w1, w2, sx, sy, sz)  # linear part ω × s
+            a0, a1, a2 = _add(_to_child(body, i, a0, a1, a2), c0, c1, c2)
+        else:  # S q̇ = (linear 0, angular s)
+            w0, w1, w2 = _add(_to_child(body, i, w0, w1, w2), sx, sy, sz)
+            v0, v1, v2 = _to_child(body, i, v0, v1, v2)
+            c0, c1, c2 = _cross(w0, w1, w2, sx, sy, sz)  # v × S q̇, angular part
+            al0, al1, al2 = _add(_to_child(body, i, al0, al1, al2), c0, c1, c2)
+            c0, c1, c2 = _cross(v0, v1, v2, sx, sy, sz)  # linear part
+            a0, a1, a2 = _add(_to_child(body, i, a0, a1, a2), c0, c1, c2)
         body[i, 9], body[i, 10], body[i, 11], body[i, 12], body[i, 13], body[i, 14] = w0, w1, w2, v0, v1, v2
         body[i, 15], body[i, 16], body[i, 17], body[i, 18], body[i, 19], body[i, 20] = (
             al0,
@@ -211,21 +248,27 @@ def _rnea(tree: Tree, vec: np.ndarray, gravity: bool, body: np.ndarray) -> None:
 @nb.njit(cache=True, inline="always")
 def _backward(tree: Tree, body: np.ndarray, col: int, out: np.ndarray, row: int) -> None:
     """Backward pass of RNEA: project each body force (body[i, col:col+6], linear then angular)
-    on its joint axis into out[row] and add it, moved to the parent's frame, to the parent's force."""
+    on its joint's motion (the torque about a revolute axis, N m; the force along a prismatic one,
+    N) into out[row] and add it, moved to the parent's frame, to the parent's force."""
     bodies, links = tree.bodies, tree.links
     for i in range(links.shape[0] - 1, -1, -1):
         f0, f1, f2 = body[i, col], body[i, col + 1], body[i, col + 2]
         n0, n1, n2 = body[i, col + 3], body[i, col + 4], body[i, col + 5]
-        out[row, links[i, 1]] += bodies[i, _SCALE] * (
-            bodies[i, _AXIS] * n0 + bodies[i, _AXIS + 1] * n1 + bodies[i, _AXIS + 2] * n2
-        )
+        if bodies[i, _KIND] == _PRISMATIC:
+            out[row, links[i, 1]] += bodies[i, _SCALE] * (
+                bodies[i, _AXIS] * f0 + bodies[i, _AXIS + 1] * f1 + bodies[i, _AXIS + 2] * f2
+            )
+        else:
+            out[row, links[i, 1]] += bodies[i, _SCALE] * (
+                bodies[i, _AXIS] * n0 + bodies[i, _AXIS + 1] * n1 + bodies[i, _AXIS + 2] * n2
+            )
         p = links[i, 0]
         if p >= 0:
             pf0 = body[i, 0] * f0 + body[i, 1] * f1 + body[i, 2] * f2
             pf1 = body[i, 3] * f0 + body[i, 4] * f1 + body[i, 5] * f2
             pf2 = body[i, 6] * f0 + body[i, 7] * f1 + body[i, 8] * f2
             c0, c1, c2 = _cross(
-                bodies[i, _POS], bodies[i, _POS + 1], bodies[i, _POS + 2], pf0, pf1, pf2
+                body[i, _ORIGIN], body[i, _ORIGIN + 1], body[i, _ORIGIN + 2], pf0, pf1, pf2
             )
             body[p, col] += pf0
             body[p, col + 1] += pf1
@@ -240,8 +283,9 @@ def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -
     """Joint-space inertia M_q in vec[_MQ:] by the composite-rigid-body algorithm (Pinocchio's
     ``crba``): each subtree's mass, first moment and inertia about its joint origin are summed
     from the leaves inwards; M_q[a, b] collects Sᵀ I_c S along the chain (mimic joints add their
-    scaling on both sides). ``column[i]`` holds the composite of body i: mass, first moment (3),
-    inertia about the origin (9, row-major), in body i's frame.
+    scaling on both sides; kg m² between revolute joints, kg m between a revolute and a prismatic
+    one, kg between prismatic ones). ``column[i]`` holds the composite of body i: mass, first
+    moment (3), inertia about the origin (9, row-major), in body i's frame.
     """
     bodies, links = tree.bodies, tree.links
     nb_, nv = links.shape[0], vec.shape[1]
@@ -261,15 +305,22 @@ def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -
     for i in range(nb_ - 1, -1, -1):
         ux, uy, uz = bodies[i, _AXIS], bodies[i, _AXIS + 1], bodies[i, _AXIS + 2]
         gi, ki = bodies[i, _SCALE], links[i, 1]
-        # the subtree's momentum for a unit rate of joint i: linear s × h, angular I s
-        f0, f1, f2 = _cross(ux, uy, uz, column[i, 1], column[i, 2], column[i, 3])
-        n0 = column[i, 4] * ux + column[i, 5] * uy + column[i, 6] * uz
-        n1 = column[i, 7] * ux + column[i, 8] * uy + column[i, 9] * uz
-        n2 = column[i, 10] * ux + column[i, 11] * uy + column[i, 12] * uz
-        vec[_MQ + ki, ki] += gi * gi * (ux * n0 + uy * n1 + uz * n2)
+        if bodies[i, _KIND] == _PRISMATIC:
+            # the subtree's momentum for a unit rate of joint i: linear m s, angular h × s
+            m = column[i, 0]
+            f0, f1, f2 = m * ux, m * uy, m * uz
+            n0, n1, n2 = _cross(column[i, 1], column[i, 2], column[i, 3], ux, uy, uz)
+            vec[_MQ + ki, ki] += gi * gi * (ux * f0 + uy * f1 + uz * f2)
+        else:
+            # the subtree's momentum for a unit rate of joint i: linear s × h, angular I s
+            f0, f1, f2 = _cross(ux, uy, uz, column[i, 1], column[i, 2], column[i, 3])
+            n0 = column[i, 4] * ux + column[i, 5] * uy + column[i, 6] * uz
+            n1 = column[i, 7] * ux + column[i, 8] * uy + column[i, 9] * uz
+            n2 = column[i, 10] * ux + column[i, 11] * uy + column[i, 12] * uz
+            vec[_MQ + ki, ki] += gi * gi * (ux * n0 + uy * n1 + uz * n2)
         j = i
         while links[j, 0] >= 0:  # carry it up the chain of ancestors
-            t0, t1, t2 = bodies[j, _POS], bodies[j, _POS + 1], bodies[j, _POS + 2]
+            t0, t1, t2 = body[j, _ORIGIN], body[j, _ORIGIN + 1], body[j, _ORIGIN + 2]
             pf0 = body[j, 0] * f0 + body[j, 1] * f1 + body[j, 2] * f2
             pf1 = body[j, 3] * f0 + body[j, 4] * f1 + body[j, 5] * f2
             pf2 = body[j, 6] * f0 + body[j, 7] * f1 + body[j, 8] * f2
@@ -280,14 +331,18 @@ def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -
             f0, f1, f2, n0, n1, n2 = pf0, pf1, pf2, pn0, pn1, pn2
             j = links[j, 0]
             kj = links[j, 1]
-            entry = gi * bodies[j, _SCALE] * (bodies[j, _AXIS] * n0 + bodies[j, _AXIS + 1] * n1
-                                              + bodies[j, _AXIS + 2] * n2)  # fmt: skip
+            if bodies[j, _KIND] == _PRISMATIC:
+                entry = gi * bodies[j, _SCALE] * (bodies[j, _AXIS] * f0 + bodies[j, _AXIS + 1] * f1
+                                                  + bodies[j, _AXIS + 2] * f2)  # fmt: skip
+            else:
+                entry = gi * bodies[j, _SCALE] * (bodies[j, _AXIS] * n0 + bodies[j, _AXIS + 1] * n1
+                                                  + bodies[j, _AXIS + 2] * n2)  # fmt: skip
             vec[_MQ + ki, kj] += entry
             vec[_MQ + kj, ki] += entry
         p = links[i, 0]
         if p >= 0:  # add the subtree to its parent's, in the parent's frame
             m = column[i, 0]
-            t0, t1, t2 = bodies[i, _POS], bodies[i, _POS + 1], bodies[i, _POS + 2]
+            t0, t1, t2 = body[i, _ORIGIN], body[i, _ORIGIN + 1], body[i, _ORIGIN + 2]
             h0 = body[i, 0] * column[i, 1] + body[i, 1] * column[i, 2] + body[i, 2] * column[i, 3]
             h1 = body[i, 3] * column[i, 1] + body[i, 4] * column[i, 2] + body[i, 5] * column[i, 3]
             h2 = body[i, 6] * column[i, 1] + body[i, 7] * column[i, 2] + body[i, 8] * column[i, 3]
@@ -312,7 +367,7 @@ def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -
 class Work(NamedTuple):
     """Scratch arrays of :func:`mass_and_bias` (one per caller)."""
 
-    body: np.ndarray  # (nb, 21): rotation, velocities, accelerations / forces
+    body: np.ndarray  # (nb, 24): rotation, velocities, accelerations / forces, origin
     column: np.ndarray  # (nb, 21): the same for one column of M
     vectors: np.ndarray  # (4 + nv, nv): rows _Q, _V, _NLE, _COLUMN, then M_q from _MQ
 
@@ -324,7 +379,7 @@ _Q, _V, _NLE, _COLUMN, _MQ = 0, 1, 2, 3, 4  # rows of Work.vectors
 def workspace(tree: Tree) -> Work:
     """Scratch space for :func:`mass_and_bias`."""
     nb_, n = tree.links.shape[0], tree.motor.shape[0]
-    return Work(np.zeros((nb_, 21)), np.zeros((nb_, 21)), np.zeros((4 + n, n)))
+    return Work(np.zeros((nb_, _WORK_COLUMNS)), np.zeros((nb_, 21)), np.zeros((4 + n, n)))
 
 
 @nb.njit(cache=True)
@@ -339,7 +394,9 @@ def mass_and_bias(
 ) -> None:
     """M(θ) (kg m², rotors included) and h(θ, θ̇) (+ g(θ) with ``gravity``) (N m), motor coordinates.
 
-    The same quantities as :meth:`RobotModel.dynamics` (``gravity=True``) or
+    Those units are a revolute robot's; a motor driving a prismatic joint (θ in m) has its force
+    in N and its rows and columns of M in kg m (with a revolute motor) or kg (with a prismatic
+    one), its rotor inertia in kg. The same quantities as :meth:`RobotModel.dynamics` (``gravity=True``) or
     :meth:`RobotModel.mass_matrix` and :meth:`RobotModel.bias` (``gravity=False``):
     M = Tᵀ M_q(Tθ) T + diag(J_rotor), h = Tᵀ nle(Tθ, Tθ̇). ``work`` comes from :func:`workspace`.
     """
@@ -381,11 +438,12 @@ def _mass_and_bias_at(
 
 # Plant parameters, one float array (few arrays per call: see the module docstring).
 # Scalars first, then rows of one value per motor starting at PLANT_MOTOR.
-P_FLEXIBLE, P_N_MECH, P_FRICTION, P_SMOOTHING, P_RIPPLE, P_CYCLES = range(6)
-P_LOAD, P_LOAD_START, P_LOAD_W, P_LAG, P_PROXIMAL = range(6, 11)
-PLANT_MOTOR = 11
+P_FLEXIBLE, P_N_MECH, P_FRICTION, P_SMOOTHING, P_RIPPLE = range(5)
+P_LOAD, P_LOAD_START, P_LOAD_W, P_LAG, P_PROXIMAL = range(5, 10)
+PLANT_MOTOR = 10
 M_STIFFNESS, M_DAMPING, M_ROTOR, M_COULOMB, M_VISCOUS, M_RIPPLE, M_LOAD_STEP, M_LOAD_SINE, M_LIMIT = range(9)
-PLANT_ROWS = 9
+M_WAVENUMBER = 9
+PLANT_ROWS = 10
 # Servo gains, one float array of rows per motor; servo integers.
 S_KP, S_KD, S_LIMIT = range(3)
 I_NX, I_SELECT, I_NOTCH, I_DOB = range(4)
@@ -395,12 +453,14 @@ class PlantKernel(NamedTuple):
     """A :class:`~ddrobot.plant.Plant` as kernel data (absent terms have zero coefficients).
 
     ``params`` holds, at the ``P_*`` indices, flexible (1/0), the number of mechanical states,
-    friction (1/0), the tanh smoothing (rad/s), ripple (1/0) and its cycles per rev, load (1/0),
+    friction (1/0), the tanh smoothing (rad/s), ripple (1/0), load (1/0),
     its start (s) and sine frequency (rad/s), the current-loop lag (s, 0 = none), proximal bodies on
     the encoder side (1/0: ``rotor_tree`` is the encoder side's dynamics); then from
     ``PLANT_MOTOR`` one row of n values per ``M_*`` index: spring stiffness (N m/rad), damping
     (N m s/rad), rotor inertia (kg m²), Coulomb (N m) and viscous (N m s/rad) friction, ripple
-    amplitude (N m), load step and sine amplitude (N m), torque limit (N m, inf = none).
+    amplitude (N m), load step and sine amplitude (N m), torque limit (N m, inf = none), ripple
+    wavenumber (rad of ripple phase per rad or m of rotor position). On a prismatic axis every
+    N m reads N and every rad reads m.
     """
 
     tree: Tree  # link side (flexible) or the whole arm with rotors (rigid)
@@ -498,7 +558,7 @@ def plant_rhs(
     for i in range(n):
         tau = y[n_mech + i] if lag > 0 else command[i]
         if params[P_RIPPLE] > 0:
-            tau = tau + _motor(params, M_RIPPLE, n, i) * math.sin(params[P_CYCLES] * y[i])
+            tau = tau + _motor(params, M_RIPPLE, n, i) * math.sin(_motor(params, M_WAVENUMBER, n, i) * y[i])
         if params[P_FRICTION] > 0:
             wr = y[vel0 + i]
             tau = tau - (
@@ -676,7 +736,7 @@ def run_ticks(
 ) -> tuple[int, int, float]:  # fmt: skip
     """Run ticks k0 … k1 − 1 (or until a stop rule); returns (ticks done, status, event time s).
 
-    ``encoder``: resolution (rad, 0 = ideal), noise (counts); ``noise`` (N, n) standard-normal
+    ``encoder``: noise (counts), then one count per motor (rad, or m on a linear axis; 0 = ideal); ``noise`` (N, n) standard-normal
     draws; ``ref`` (3, N, n) reference angle, velocity, acceleration; ``signals`` (5, n) the servo
     signals; ``pending`` (2, delay + 1, n) the computation delay rings of the torque commands and of
     their v; the estimators get the v of tick k − 1 − ``aligned`` (``aligned`` = ``delay``: of the
@@ -701,10 +761,11 @@ def run_ticks(
     n_mech, lag = int(params[P_N_MECH]), params[P_LAG]
     vel0 = 2 * n if flexible else n
     link0 = n if flexible else 0
-    resolution, noise_counts = encoder[0], encoder[1]
+    noise_counts = encoder[0]
     for k in range(k0, k1):
         t = k * dt
         for i in range(n):  # the encoder (Encoder.quantize)
+            resolution = encoder[1 + i]
             if resolution > 0:
                 counts = y[i] / resolution
                 if noise_counts > 0:

@@ -139,18 +139,55 @@ def _reference_acceleration(log: dict[str, np.ndarray]) -> float | None:
     return float(np.max(np.linalg.norm(acc, axis=1)))
 
 
+def position_figures(
+    t: np.ndarray, error: np.ndarray, distance: np.ndarray, move_end_s: float, names: dict[str, str]
+) -> dict[str, Any]:
+    """Figures of a point's path (m): its error to the reference and its distance to the target,
+    under the metric names ``names`` gives for error_peak, error_rms, settling, residual,
+    move_and_settle, post_rms and post_peak."""
+    settle = entry_time(t, distance, SETTLE_BAND_M, move_end_s)
+    residual = None
+    if settle is not None:
+        after = distance[t >= settle]
+        residual = float(np.max(after) - np.min(after))
+    after_move = distance[t >= move_end_s]
+    values = {
+        "error_peak": float(np.max(error)),
+        "error_rms": float(np.sqrt(np.mean(error**2))),
+        "settling": None if settle is None else settle - move_end_s,
+        "residual": residual,
+        "move_and_settle": entry_time(t, distance, MOVE_AND_SETTLE_BAND_M, float(t[0])),
+        "post_rms": float(np.sqrt(np.mean(after_move**2))) if len(after_move) else None,
+        "post_peak": float(np.max(after_move)) if len(after_move) else None,
+    }
+    return {names[k]: v for k, v in values.items()}
+
+
+WAFER_NAMES = {
+    "error_peak": "wafer_error_peak_m", "error_rms": "wafer_error_rms_m", "settling": "settling_time_s",
+    "residual": "residual_vibration_m", "move_and_settle": "move_and_settle_time_s",
+    "post_rms": "post_move_wafer_distance_rms_m", "post_peak": "post_move_wafer_distance_peak_m",
+}  # fmt: skip
+TOOL_NAMES = {
+    "error_peak": "tool_error_peak_m", "error_rms": "tool_error_rms_m", "settling": "tool_settling_time_s",
+    "residual": "tool_residual_vibration_m", "move_and_settle": "tool_move_and_settle_time_s",
+    "post_rms": "post_move_tool_distance_rms_m", "post_peak": "post_move_tool_distance_peak_m",
+}  # fmt: skip
+
+
 def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_friction: float) -> dict[str, Any]:
-    """Metrics from a run's log (arrays over ticks; per-motor arrays of shape (N, 2)).
+    """Metrics from a run's log (arrays over ticks; per-motor arrays of shape (N, n)).
 
     Parameters
     ----------
     log : dict
         ``t``, ``theta_ref`` (the move's link reference), ``theta_ref_rotor`` (optional: the rotor
         reference the encoder loop tracked, with compliance feedforward), ``theta_rotor``,
-        ``dtheta_rotor``, ``velocity_<estimate>``, ``tau``,
-        ``saturated``, ``twist``, ``wafer_distance`` (m, to the target), ``wafer_error`` (m, to the
-        reference) and ``wafer_acc`` (m/s²), as the simulation loop logs them; with ``theta_link``
-        the link-side metrics, with ``wafer_ref_x``/``wafer_ref_y`` the reference's acceleration.
+        ``dtheta_rotor``, ``velocity_<estimate>``, ``tau``, ``saturated``, ``twist``,
+        ``tool_error`` and ``tool_distance`` (m: the tool frame to its reference and to its
+        target), as the simulation loop logs them; on the wafer arm also ``wafer_distance``,
+        ``wafer_error`` (m) and ``wafer_acc`` (m/s²), with ``wafer_ref_x``/``wafer_ref_y`` the
+        reference's acceleration; with ``theta_link`` the link-side metrics.
     move_end_s : float
         End of the commanded move, s.
     wafer_friction : float
@@ -158,15 +195,6 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
     """
     t = log["t"]
     err = log.get("theta_ref_rotor", log["theta_ref"]) - log["theta_rotor"]  # what the encoder loop tracks
-    distance = log["wafer_distance"]
-    settle = entry_time(t, distance, SETTLE_BAND_M, move_end_s)
-    move_settle = entry_time(t, distance, MOVE_AND_SETTLE_BAND_M, float(t[0]))
-    residual = None
-    if settle is not None:
-        after = distance[t >= settle]
-        residual = float(np.max(after) - np.min(after))
-    peak_acc = float(np.max(log["wafer_acc"]))
-    limit = wafer_friction * G
     rigid = rigid_velocity(t, log["dtheta_rotor"])
     estimates = [n for n in ESTIMATES if np.all(np.isfinite(log[f"velocity_{n}"]))]
     velocity_error = {n: _rms(log[f"velocity_{n}"] - log["dtheta_rotor"]) for n in estimates}
@@ -175,7 +203,22 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
     for n in estimates:
         shifts = velocity_delay(t, log[f"velocity_{n}"], log["dtheta_rotor"], move_end_s)
         delay[n] = [None if d is None else 1e3 * d for d in shifts]
-    after_move = distance[t >= move_end_s]
+    wafer: dict[str, Any] = {}
+    if "wafer_error" in log:
+        peak_acc = float(np.max(log["wafer_acc"]))
+        limit = wafer_friction * G
+        wafer = {
+            **position_figures(t, log["wafer_error"], log["wafer_distance"], move_end_s, WAFER_NAMES),
+            "peak_wafer_acceleration": peak_acc,
+            "wafer_acceleration_limit": limit,
+            "wafer_slip": bool(peak_acc > limit),
+            "slip_margin_mps2": limit - peak_acc,
+            "slip_margin_ratio": (limit - peak_acc) / limit if limit > 0 else None,
+            "reference_wafer_acceleration_peak": _reference_acceleration(log),
+        }
+    tool = {}
+    if "tool_error" in log:
+        tool = position_figures(t, log["tool_error"], log["tool_distance"], move_end_s, TOOL_NAMES)
     extra: dict[str, Any] = {}
     if "theta_link" in log:
         link_err = log["theta_ref"] - log["theta_link"]
@@ -184,24 +227,13 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
     return {
         "tracking_error_rms": _rms(err),
         "tracking_error_peak": _peak(err),
-        "wafer_error_peak_m": float(np.max(log["wafer_error"])),
-        "wafer_error_rms_m": float(np.sqrt(np.mean(log["wafer_error"] ** 2))),
-        "settling_time_s": None if settle is None else settle - move_end_s,
-        "residual_vibration_m": residual,
-        "move_and_settle_time_s": move_settle,
+        **wafer,
+        **tool,
         "peak_twist_rad": _peak(log["twist"]),
         "velocity_error_rms": velocity_error,
         "velocity_error_rms_rigid": velocity_error_rigid,
         "peak_torque": _peak(log["tau"]),
         "rms_torque": _rms(log["tau"]),
-        "peak_wafer_acceleration": peak_acc,
-        "wafer_acceleration_limit": limit,
-        "wafer_slip": bool(peak_acc > limit),
-        "slip_margin_mps2": limit - peak_acc,
-        "slip_margin_ratio": (limit - peak_acc) / limit if limit > 0 else None,
-        "reference_wafer_acceleration_peak": _reference_acceleration(log),
-        "post_move_wafer_distance_rms_m": float(np.sqrt(np.mean(after_move**2))) if len(after_move) else None,
-        "post_move_wafer_distance_peak_m": float(np.max(after_move)) if len(after_move) else None,
         "velocity_delay_ms": delay,
         **extra,
         "saturated": bool(np.any(log["saturated"])),

@@ -1,11 +1,15 @@
 """The rigid robot: Pinocchio dynamics of a URDF, in motor coordinates θ.
 
-Pinocchio works in relative joint coordinates q. For the belt-driven wafer handler the motors
-set absolute link angles, q = T θ with T = [[1, 0], [−1, 1]], so
+One motor per actuated joint (revolute: θ in rad, torque in N m; prismatic: θ in m, force in
+N; mimic joints follow their joint, locked joints are fixed). Pinocchio works in relative joint
+coordinates q. With ``drive = "joint"`` the motors are the joints, q = θ. With ``"absolute"``
+(the belt-driven wafer handler) each revolute motor sets an absolute link angle: q_i = θ_i − θ_p,
+p the nearest revolute motor towards the base (T = [[1, 0], [−1, 1]] for the two-motor arm), so
 
     M(θ) = Tᵀ M_q(Tθ) T + diag(J_rotor),   h(θ, θ̇) = Tᵀ h_q(Tθ, Tθ̇),   g(θ) = Tᵀ g_q(Tθ).
 
-Rotor inertias are added here, never as Pinocchio armature (which would act on relative q2).
+Rotor inertias (kg m²; kg for a prismatic motor's moving part) are added here, never as
+Pinocchio armature (which would act on relative q2).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from ddrobot.errors import InputError
-from ddrobot.kinematics import RadialArm
+from ddrobot.kinematics import MID_STROKE_RADIUS, RadialArm
 from ddrobot.payload import Payload, replace_link_inertia
 from ddrobot.urdf_io import BUNDLED_URDF, find_link, link_inertial, parse_urdf, read_urdf_text
 
@@ -34,12 +38,57 @@ COEFFICIENT_NAMES = (
     "M11", "M12", "M21", "M22", "D111", "D122", "D112", "D211", "D222", "D212",
 )  # fmt: skip
 
-Drive = Literal["absolute", "relative"]
+Drive = Literal["absolute", "joint", "relative"]
+DRIVES = ("absolute", "joint")  # "relative" is accepted as the older name of "joint"
+JOINT_KINDS = {"revolute": ("rad", "N m"), "prismatic": ("m", "N")}  # position and effort units
+WIDE_LIMIT = 1e6  # rad: a continuous joint is loaded as a revolute one with limits this wide
 
 
-def _absolute_map(n: int) -> np.ndarray:
-    """T with q = T θ: q_1 = θ_1, q_i = θ_i − θ_{i−1} (each motor sets an absolute angle)."""
-    return np.eye(n) - np.eye(n, k=-1)
+def _absolute_map(pm: pin.Model, kinds: tuple[str, ...]) -> np.ndarray:
+    """T with q = T θ for motors that set absolute angles: a revolute motor's joint angle is its
+    motor angle less that of the nearest revolute motor towards the base; prismatic axes are
+    their own coordinate."""
+    n = pm.nv
+    t = np.eye(n)
+    for j in range(1, pm.njoints):
+        i = pm.joints[j].idx_v
+        if pm.joints[j].nv != 1 or i < 0 or kinds[i] != "revolute":
+            continue
+        k = pm.parents[j]
+        while k > 0 and (pm.joints[k].nv != 1 or kinds[pm.joints[k].idx_v] != "revolute"):
+            k = pm.parents[k]
+        if k > 0:
+            t[i, pm.joints[k].idx_v] = -1.0
+    return t
+
+
+def prepare_urdf(xml: str, locked: tuple[str, ...] = ()) -> str:
+    """The URDF text Pinocchio loads: ``locked`` joints made fixed (at zero), continuous joints
+    made revolute with limits ±WIDE_LIMIT (one coordinate per joint, as the kernels need)."""
+    root = ET.fromstring(xml)
+    names = {j.get("name") for j in root.iter("joint") if j.find("parent") is not None}
+    for name in locked:
+        if name not in names:
+            raise InputError(f"robot.locked_joints: the URDF has no joint {name!r}")
+    changed = False
+    for joint in root.iter("joint"):
+        if joint.find("parent") is None:
+            continue
+        if joint.get("name") in locked:
+            joint.set("type", "fixed")
+            for child in ("mimic", "limit", "axis"):
+                for elem in joint.findall(child):
+                    joint.remove(elem)
+            changed = True
+        elif joint.get("type") == "continuous":
+            joint.set("type", "revolute")
+            limit = joint.find("limit")
+            if limit is None:
+                limit = ET.SubElement(joint, "limit", {"effort": "0", "velocity": "0"})
+            limit.set("lower", str(-WIDE_LIMIT))
+            limit.set("upper", str(WIDE_LIMIT))
+            changed = True
+    return ET.tostring(root, encoding="unicode") if changed else xml
 
 
 @dataclass(frozen=True)
@@ -56,6 +105,7 @@ class ModelSpec:
     package_dirs: tuple[str, ...]
     part: str = "all"  # "all", or one side of a distal spring: "proximal" or "distal"
     distal_fraction: float = 1.0  # share of the tool's own body beyond a distal spring
+    locked_joints: tuple[str, ...] = ()  # joints held fixed (a gripper's fingers)
 
 
 class RobotModel:
@@ -77,16 +127,18 @@ class RobotModel:
 
     def __init__(self, spec: ModelSpec) -> None:
         self.spec = spec
-        root = parse_urdf(spec.urdf_xml, spec.urdf_path)
+        xml = prepare_urdf(spec.urdf_xml, spec.locked_joints)
+        root = parse_urdf(xml, spec.urdf_path)
         try:
-            model = pin.buildModelFromXML(spec.urdf_xml, mimic=True)
+            model = pin.buildModelFromXML(xml, mimic=True)
         except (RuntimeError, ValueError) as exc:
             raise InputError(f"{spec.urdf_path}: Pinocchio cannot load it ({exc})") from None
         if model.nq != model.nv:
             raise InputError(f"{spec.urdf_path}: joints with nq != nv are not supported")
         if not model.existFrame(spec.tool_frame):
-            raise InputError(f"tool_frame: the URDF has no frame {spec.tool_frame!r}")
+            raise InputError(f"robot.tool_frame: the URDF has no frame {spec.tool_frame!r}")
         self.nq = model.nq
+        self.joint_kinds, self.motor_names = _motors(model)
         if spec.mass_scale != 1.0 or spec.payload is not None or spec.part != "all":
             tool_link = find_link(root, spec.tool_frame)
             original = link_inertial(tool_link)
@@ -110,11 +162,16 @@ class RobotModel:
         if any(j < 0 or not np.isfinite(j) for j in spec.rotor_inertia):
             raise InputError(f"robot.rotor_inertia: {list(spec.rotor_inertia)} must be ≥ 0 kg m²")
         self.rotor_inertia = np.array(spec.rotor_inertia, dtype=float)
-        self.T = _absolute_map(self.nq) if spec.drive == "absolute" else np.eye(self.nq)
+        self.T = _absolute_map(model, self.joint_kinds) if spec.drive == "absolute" else np.eye(self.nq)
         self._rotor = np.diag(self.rotor_inertia)
         self._has_rotor = bool(np.any(self.rotor_inertia))
         self._lower = np.tril_indices(self.nq, -1)
-        self._arm = self._radial_arm() if spec.drive == "absolute" and self.nq == 2 else None
+        revolute = [i for i, kind in enumerate(self.joint_kinds) if kind == "revolute"]
+        prismatic = [i for i, kind in enumerate(self.joint_kinds) if kind == "prismatic"]
+        radial = spec.drive == "absolute" and len(revolute) == 2 and len(prismatic) <= 1
+        self.arm_motors = tuple(revolute) if radial else ()
+        self.lift_motor = prismatic[0] if radial and prismatic else None
+        self._arm = self._radial_arm() if radial else None
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -129,8 +186,9 @@ class RobotModel:
         mass_scale: float = 1.0,
         package_dirs: tuple[str, ...] | list[str] = (),
         urdf_xml: str | None = None,
+        locked_joints: tuple[str, ...] | list[str] = (),
     ) -> RobotModel:
-        """Load a fixed-base URDF of revolute (and mimic) joints.
+        """Load a fixed-base URDF of revolute, continuous and prismatic (and mimic) joints.
 
         Parameters
         ----------
@@ -141,12 +199,14 @@ class RobotModel:
         rotor_inertia : sequence of float, optional
             Rotor inertia per motor, kg m², added in motor coordinates. Default: Table I for a
             belt-driven two-motor arm (the wafer handler and its payload variants), else zeros.
-        drive : {"absolute", "relative"}, optional
-            "absolute": each motor sets an absolute link angle (belt drive, θ = cumulative q);
-            "relative": motor angles are Pinocchio's joint angles. Default: "absolute" for a URDF
-            with a mimic joint (the belt-coupled wafer handler), else "relative".
+        drive : {"absolute", "joint"}, optional
+            "absolute": each revolute motor sets an absolute link angle (belt drive, θ = cumulative
+            q); "joint" (or "relative"): the motors are Pinocchio's joints. Default: "absolute" for
+            a URDF with a mimic joint that is not locked (the belt-coupled wafer handler), else
+            "joint".
         tool_frame : str, optional
-            Frame whose position is the wafer; default "wafer" if present, else the last frame.
+            Frame whose position is the wafer; default "wafer" if present, else the last body
+            frame of the kinematic tree.
         mass_scale : float
             Factor on every link mass and inertia except the payload's (a deliberately wrong
             controller model uses e.g. 0.85).
@@ -155,28 +215,30 @@ class RobotModel:
         urdf_xml : str, optional
             The URDF text itself (``path`` then only names it): workers on other machines
             rebuild models from text, never from a pickled mimic model (docs/model.md).
+        locked_joints : sequence of str
+            Joints held fixed at zero (a gripper's fingers); they have no motor.
         """
         if urdf_xml is None:
             xml, p = read_urdf_text(path)
         else:
             xml, p = urdf_xml, Path(path) if path is not None else BUNDLED_URDF
-        root = _parsed(xml, str(p))
-        has_mimic = any(j.find("mimic") is not None for j in root.iter("joint"))
-        if drive is None:
-            drive = "absolute" if has_mimic else "relative"
-        if drive not in ("absolute", "relative"):
-            raise InputError(f"drive: {drive!r} is not allowed; use 'absolute' or 'relative'")
+        locked = tuple(str(j) for j in locked_joints)
+        root = _parsed(prepare_urdf(xml, locked), str(p))
+        joints = [j for j in root.iter("joint") if j.find("parent") is not None]
+        has_mimic = any(j.find("mimic") is not None for j in joints)
+        drive = drive or ("absolute" if has_mimic else "joint")
+        if drive == "relative":
+            drive = "joint"
+        if drive not in DRIVES:
+            raise InputError(f"robot.drive: {drive!r} is not allowed; use one of {', '.join(DRIVES)}")
         if tool_frame is None:
-            names = [link.get("name") for link in root.iter("link")]
-            tool_frame = "wafer" if "wafer" in names else str(names[-1])
+            tool_frame = _default_tool_frame(root)
         if not (np.isfinite(mass_scale) and mass_scale > 0):
             raise InputError(f"mass_scale: {mass_scale!r} is not allowed; it must be > 0")
         if rotor_inertia is None:
-            n_motors = sum(
-                1 for j in root.iter("joint") if j.get("type") == "revolute" and j.find("mimic") is None
-            )
-            wafer_handler = drive == "absolute" and n_motors == len(TABLE_I_ROTOR_INERTIA)
-            rotor_inertia = TABLE_I_ROTOR_INERTIA if wafer_handler else (0.0,) * n_motors
+            kinds = [j.get("type") for j in joints if j.get("type") != "fixed" and j.find("mimic") is None]
+            wafer_handler = drive == "absolute" and kinds == ["revolute"] * len(TABLE_I_ROTOR_INERTIA)
+            rotor_inertia = TABLE_I_ROTOR_INERTIA if wafer_handler else (0.0,) * len(kinds)
         return cls.from_spec(ModelSpec(
             urdf_xml=xml,
             urdf_path=str(p),
@@ -186,6 +248,7 @@ class RobotModel:
             tool_frame=tool_frame,
             mass_scale=float(mass_scale),
             package_dirs=tuple(str(d) for d in package_dirs),
+            locked_joints=locked,
         ))
 
     @classmethod
@@ -219,10 +282,41 @@ class RobotModel:
 
     def _radial_arm(self) -> RadialArm:
         model = self.pin_model
-        lengths = [float(np.linalg.norm(model.jointPlacements[j].translation[:2])) for j in (2, 3)]
+        joint = {model.joints[j].idx_v: j for j in range(1, model.njoints) if model.joints[j].nv == 1}
+        elbow = joint[self.arm_motors[1]]
+        wrist = next(j for j in range(1, model.njoints) if model.parents[j] == elbow)
+        lengths = [float(np.linalg.norm(model.jointPlacements[j].translation[:2])) for j in (elbow, wrist)]
         tool = model.frames[self._tool_id]
         l3 = float(np.linalg.norm(tool.placement.translation[:2]))
         return RadialArm(lengths[0], lengths[1], l3)
+
+    # ----------------------------------------------------------------- joints
+    @property
+    def units(self) -> tuple[str, ...]:
+        """The unit of each motor coordinate: "rad" or "m"."""
+        return tuple(JOINT_KINDS[kind][0] for kind in self.joint_kinds)
+
+    def joint_limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Lower and upper position limits of the joints q (rad or m), their velocity limits (rad/s
+        or m/s) and effort limits (N m or N), from the URDF (inf where it gives none)."""
+        pm = self.pin_model
+        lower, upper = np.array(pm.lowerPositionLimit), np.array(pm.upperPositionLimit)
+        velocity, effort = np.array(pm.velocityLimit), np.array(pm.effortLimit)
+        velocity[velocity <= 0] = np.inf
+        effort[effort <= 0] = np.inf
+        lower[lower <= -WIDE_LIMIT], upper[upper >= WIDE_LIMIT] = -np.inf, np.inf
+        return lower, upper, velocity, effort
+
+    def neutral(self) -> np.ndarray:
+        """The configuration where the drive is characterized (rad or m): mid-stroke (r = 0.45 m,
+        direction 0) on the radial arm, Z at mid-travel; elsewhere the middle of each joint's
+        range (0 for a joint without limits)."""
+        lower, upper = self.joint_limits()[:2]
+        q = np.where(np.isfinite(lower) & np.isfinite(upper), 0.5 * (lower + upper), 0.0)
+        theta = np.linalg.solve(self.T, q)
+        if self._arm is not None:
+            theta[list(self.arm_motors)] = self._arm.inverse(MID_STROKE_RADIUS, 0.0)
+        return theta
 
     # ----------------------------------------------------------------- dynamics
     def _symmetric(self, mq: np.ndarray) -> np.ndarray:
@@ -327,12 +421,63 @@ class RobotModel:
     def radial_position(self, theta: np.ndarray) -> tuple[float, float]:
         """Radial position r (m) and direction (rad, unwrapped) of the wafer."""
         self._q(theta)
-        r, direction = self.arm.radial(np.asarray(theta, dtype=float))
+        r, direction = self.arm.radial(np.asarray(theta, dtype=float)[list(self.arm_motors)])
         return float(r), float(direction)
 
-    def inverse_kinematics(self, r: float, direction: float = 0.0) -> np.ndarray:
-        """Motor angles θ (rad) on the robot's branch for radial position r (m) and direction (rad)."""
-        return self.arm.inverse(float(r), float(direction))
+    def inverse_kinematics(self, r: float, direction: float = 0.0, z: float | None = None) -> np.ndarray:
+        """Motor angles θ (rad; the lift's position in m) on the robot's branch for radial position
+        r (m) and direction (rad); the lift at ``z`` (m; default: as in :meth:`neutral`)."""
+        theta = self.neutral()
+        theta[list(self.arm_motors)] = self.arm.inverse(float(r), float(direction))
+        if z is not None and self.lift_motor is not None:
+            theta[self.lift_motor] = float(z)
+        return theta
+
+
+def _motors(pm: pin.Model) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The kind ("revolute" or "prismatic") and joint name of each motor coordinate (mimic joints
+    follow another joint and have none)."""
+    kinds: list[str] = [""] * pm.nv
+    names: list[str] = [""] * pm.nv
+    mimicking = set(pm.mimicking_joints)
+    for j in range(1, pm.njoints):
+        joint = pm.joints[j]
+        if j in mimicking or joint.nv == 0:
+            continue
+        short = joint.shortname()
+        kind = "prismatic" if "Prismatic" in short or short[-2:-1] == "P" else "revolute"
+        if joint.nv != 1 or not ("Revolute" in short or "Prismatic" in short or short[-2:] in _SIMPLE):
+            raise InputError(f"robot.urdf: joint {pm.names[j]!r} ({short}) is not supported; "
+                             "revolute, continuous and prismatic joints only")  # fmt: skip
+        kinds[joint.idx_v], names[joint.idx_v] = kind, pm.names[j]
+    return tuple(kinds), tuple(names)
+
+
+_SIMPLE = ("RX", "RY", "RZ", "PX", "PY", "PZ")
+
+
+def _default_tool_frame(root: ET.Element) -> str:
+    """"wafer" if the URDF has it, else the deepest link of its first branch (the arm's tip)."""
+    names = [str(link.get("name")) for link in root.iter("link")]
+    if "wafer" in names:
+        return "wafer"
+    children: dict[str, list[str]] = {}
+    parent_of: dict[str, str] = {}
+    for joint in root.iter("joint"):
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is None or child is None:
+            continue
+        children.setdefault(str(parent.get("link")), []).append(str(child.get("link")))
+        parent_of[str(child.get("link"))] = str(parent.get("link"))
+    roots = [n for n in names if n not in parent_of]
+    best, best_depth = names[-1], -1
+    stack = [(r, 0) for r in roots]
+    while stack:
+        link, depth = stack.pop()
+        if depth > best_depth:
+            best, best_depth = link, depth
+        stack.extend((c, depth + 1) for c in reversed(children.get(link, [])))
+    return best
 
 
 def _subtree(pm: pin.Model, first: int) -> set[int]:

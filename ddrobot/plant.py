@@ -39,14 +39,16 @@ class Friction:
 
 @dataclass(frozen=True)
 class Ripple:
-    """Motor torque ripple A·sin(N·θ_rotor): amplitude A (N m), N cycles per revolution."""
+    """Motor torque ripple A·sin(k·θ_rotor): amplitude A (N m; N on a linear motor) and
+    wavenumber k per motor: N cycles per revolution of a rotary motor (k = N rad/rad), 2π times
+    the cycles per metre of a linear one (rad/m). A number is the same for every motor."""
 
     amplitude: np.ndarray
-    cycles_per_rev: float = 36.0
+    wavenumber: np.ndarray | float = 36.0
 
     def torque(self, rotor_angle: np.ndarray) -> np.ndarray:
-        """Ripple torque at the rotor angle (rad), N m."""
-        return self.amplitude * np.sin(self.cycles_per_rev * rotor_angle)
+        """Ripple torque at the rotor position (rad or m), N m (N)."""
+        return self.amplitude * np.sin(self.wavenumber * rotor_angle)
 
 
 @dataclass(frozen=True)

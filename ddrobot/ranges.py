@@ -12,16 +12,16 @@ Rules beyond the per-key ranges of :data:`RANGES`:
   ``controller.rate_hz / 2`` (:data:`BELOW_NYQUIST`);
 * a run lasts 1 to :data:`MAX_TICKS` servo periods, and the computation delay is shorter than the run;
 * the wafer's path (``trajectory`` radii, every step of a sequence) stays inside the arm's
-  workspace, which :func:`arm_reach` reads from ``robot.urdf``, and so does the mid-stroke radius
+  workspace, which :func:`scenario_robot` reads from ``robot.urdf``, and so does the mid-stroke radius
   where the flexible modes are set;
-* an encoder with noise has counts, a flexible drive has rotors, a payload with mass has inertia.
+* an encoder with noise has counts, a flexible drive has rotors, a payload with mass has inertia;
+* the move's reference keeps every joint inside the URDF's position, velocity and effort limits
+  (:func:`ddrobot.moves.check_limits`).
 """
 
 from __future__ import annotations
 
-import functools
 import math
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +44,7 @@ __all__ = [
     "RANGES",
     "Range",
     "allowed",
-    "arm_reach",
+    "scenario_robot",
     "check",
     "check_value",
 ]
@@ -106,7 +106,7 @@ def _nonneg(unit: str, note: str = "") -> Range:
 # Every numeric key of DEFAULTS (ddrobot.scenario) and of the radial/rotational trajectory.
 # Keys in BELOW_NYQUIST get the upper bound controller.rate_hz / 2 on top of these.
 RANGES: dict[str, Range] = {
-    "robot.rotor_inertia": _nonneg("kg m²", "> 0 with plant.flex.enabled"),
+    "robot.rotor_inertia": _nonneg("kg m² (kg on a prismatic axis)", "> 0 with plant.flex.enabled"),
     "plant.mass_scale": _pos("", "factor on the URDF's link masses and inertias"),
     "plant.payload.mass": _nonneg("kg", "0 = empty end effector"),
     "plant.payload.inertia": _nonneg("kg m²", "> 0 when plant.payload.mass > 0"),
@@ -121,6 +121,7 @@ RANGES: dict[str, Range] = {
     "plant.friction.smoothing": _pos("rad/s"),
     "plant.ripple.amplitude": _nonneg("N m", "0 = off"),
     "plant.ripple.cycles_per_rev": _pos("per motor revolution"),
+    "plant.ripple.cycles_per_m": _pos("per metre of a linear motor"),
     "plant.disturbance.load_torque": Range("N m", note="either sign; 0 = off"),
     "plant.disturbance.start_s": _nonneg("s"),
     "plant.disturbance.sine_amplitude": Range("N m", note="either sign; 0 = off"),
@@ -128,7 +129,8 @@ RANGES: dict[str, Range] = {
     "plant.torque_limit": _pos("N m"),
     "plant.current_loop_lag_s": _nonneg("s", "0 = ideal current loop"),
     "plant.wafer_friction": _nonneg("", "μ between wafer and end effector"),
-    "sensor.counts_per_rev": Range("", low=0.0, whole=True, note="0 = ideal, unquantized encoder"),
+    "sensor.counts_per_rev": Range("", low=0.0, whole=True, note="0 = ideal, unquantized encoders"),
+    "sensor.counts_per_m": Range("", low=0.0, low_open=True, whole=True, note="linear encoders"),
     "sensor.noise_counts": _nonneg("counts", "0 = no noise"),
     "sensor.seed": Range("", low=0.0, whole=True),
     "controller.rate_hz": _pos("Hz"),
@@ -230,7 +232,7 @@ def check(scenario: dict[str, Any]) -> None:
     values, in the order of the scenario file.
     """
     check_value("controller.rate_hz", scenario["controller"]["rate_hz"], scenario)
-    reach = arm_reach(scenario["robot"]["urdf"])
+    robot = scenario_robot(scenario)
     for key in RANGES:
         if key.startswith("trajectory."):
             continue  # the trajectory builder checks its own keys (they depend on its kind)
@@ -238,8 +240,9 @@ def check(scenario: dict[str, Any]) -> None:
         if present:
             check_value(key, value, scenario)
     _check_dependent(scenario)
-    move = _check_trajectory(scenario, reach)
+    move = _check_trajectory(scenario, robot)
     _check_run(scenario, move)
+    _check_reference(scenario, move, robot)
     _check_sim(scenario)
 
 
@@ -289,18 +292,21 @@ def _check_dependent(s: dict[str, Any]) -> None:
         )
 
 
-def _check_trajectory(s: dict[str, Any], reach: tuple[float, float]) -> Any:
+def _check_trajectory(s: dict[str, Any], robot: Any) -> Any:
     """The move of ``trajectory`` (built, so its own checks run), its radii inside the workspace."""
-    from ddrobot.trajectory import build_move
+    from ddrobot.moves import RadialRobotMove, build_robot_move
 
     traj = s["trajectory"]
     settle = traj.get("settle_s", 0.0)
     check_value("trajectory.settle_s", settle, s)
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")  # extreme s-curve limits overflow; the run-length check says so
-        move = build_move(traj)
-    lo, hi = reach
-    for key, r in _radii(move):
+        move = build_robot_move(traj)
+    if not isinstance(move, RadialRobotMove):
+        return move
+    move.check(robot, np.zeros(1))
+    lo, hi = robot.arm.reach
+    for key, r in _radii(move.move):
         if not lo < r < hi:
             raise InputError(
                 f"{key}: r = {r:g} m is not allowed; it is outside the workspace, {lo:.4g} < r < {hi:.4g} m "
@@ -322,6 +328,15 @@ def _radii(move: Any) -> list[tuple[str, float]]:
         if name is not None:
             out.append((f"trajectory.sequence[{i}].{name}", step.end.radius))
     return out
+
+
+def _check_reference(s: dict[str, Any], move: Any, robot: Any) -> None:
+    """The reference inside the URDF's joint limits (:func:`ddrobot.moves.check_limits`)."""
+    from ddrobot.moves import check_limits
+
+    rate = s["controller"]["rate_hz"]
+    t = np.arange(int(round(move.duration * rate)) + 1) / rate
+    check_limits(move.sample(t, robot), robot)
 
 
 def _check_run(s: dict[str, Any], move: Any) -> None:
@@ -362,39 +377,28 @@ def _check_sim(s: dict[str, Any]) -> None:
         )
 
 
-def arm_reach(urdf: str) -> tuple[float, float]:
-    """The workspace r_min < r < r_max (m) of the radial arm in the URDF file ``urdf``.
+def scenario_robot(s: dict[str, Any]) -> Any:
+    """The plant's robot as built (:class:`ddrobot.model.RobotModel`) of a scenario's robot table.
 
-    InputError if the file is missing, not a valid URDF, not the belt-driven two-motor radial arm
-    the scenario's moves need, or its workspace misses the mid-stroke radius (0.45 m).
+    InputError if the file is missing or not a valid URDF, or (the radial arm) its workspace misses
+    the mid-stroke radius (0.45 m) where the flexible modes are set.
     """
-    p = Path(urdf)
-    try:
-        stat = p.stat()
-    except OSError:
-        raise InputError(f"robot.urdf: file {urdf!r} does not exist") from None
-    if not p.is_file():
-        raise InputError(f"robot.urdf: {urdf!r} is not allowed; it is not a file")
-    return _reach(os.fspath(p), stat.st_mtime_ns, stat.st_size)
-
-
-@functools.lru_cache(maxsize=64)
-def _reach(path: str, mtime_ns: int, size: int) -> tuple[float, float]:
     from ddrobot.model import RobotModel
+    from ddrobot.scenario import robot_model_args
 
+    urdf = s["robot"]["urdf"]
+    p = Path(urdf)
+    if not p.is_file():
+        raise InputError(f"robot.urdf: file {urdf!r} does not exist")
     try:
-        model = RobotModel.from_urdf(path)
+        model = RobotModel.from_urdf(p, rotor_inertia=s["robot"]["rotor_inertia"], **robot_model_args(s))
     except InputError as exc:
-        raise InputError(f"robot.urdf: {exc}") from None
-    if not model.is_radial_arm:
-        raise InputError(
-            f"robot.urdf: {path!r} is not allowed; the scenario's moves need the belt-driven "
-            f"two-motor radial arm (two revolute motors and a mimic joint), this robot has {model.nq} joints"
-        )
-    lo, hi = model.arm.reach
-    if not lo < MID_STROKE_RADIUS < hi:
-        raise InputError(
-            f"robot.urdf: {path!r} is not allowed; its workspace {lo:.4g} < r < {hi:.4g} m must include "
-            f"the mid-stroke r = {MID_STROKE_RADIUS} m where the flexible modes are set"
-        )
-    return float(lo), float(hi)
+        raise InputError(exc.args[0] if str(exc).startswith("robot.") else f"robot.urdf: {exc}") from None
+    if model.is_radial_arm:
+        lo, hi = model.arm.reach
+        if not lo < MID_STROKE_RADIUS < hi:
+            raise InputError(
+                f"robot.urdf: {urdf!r} is not allowed; its workspace {lo:.4g} < r < {hi:.4g} m must include "
+                f"the mid-stroke r = {MID_STROKE_RADIUS} m where the flexible modes are set"
+            )
+    return model

@@ -3,8 +3,12 @@
 
 A scenario is plain nested data (dicts, lists, numbers, strings), so it can be saved with every
 result, hashed, copied and sent to a worker. Frequencies are in Hz here (``*_hz``); the Python
-API of the blocks takes rad/s. Per-motor values are lists [motor 1, motor 2]; a single number is
-broadcast to both motors.
+API of the blocks takes rad/s. Per-motor values (:data:`ddrobot.ranges.PER_MOTOR`) are lists with
+one value per motor of the robot, in the order of its joints; a single number (or a one-element
+list) is broadcast to every motor. The motor count comes from the URDF: per-motor keys are sized
+after it is known. A per-motor default that differs between motors (the Table I rotor inertias,
+the torque limits) is the bundled arm's; on another robot it is the robot's own
+(:func:`robot_defaults`). On a prismatic axis a per-motor value in N m reads N, one in rad reads m.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomli_w
 
 from controllers import FEEDBACK_VARIANTS
@@ -46,8 +51,12 @@ PAPER_SCENARIO = EXPERIMENTS / "paper_radial_move.toml"
 # The defaults are the paper's experiment as docs/plant.md, experiments/paper_radial_move.toml read it.
 DEFAULTS: dict[str, Any] = {
     "robot": {
-        "urdf": "",  # "" = the bundled wafer handler
-        "rotor_inertia": [1.34e-3, 1.74e-3],  # kg m², Table I "about axis of rotation"
+        "urdf": "",  # "" = the bundled wafer handler (or robot.example's)
+        "example": "",  # a robot of example-robot-data by name ("ur5", "panda", ...; ddrobot.examples)
+        "drive": "",  # "joint" (a motor per joint) or "absolute" (belt arm); "" = by the URDF
+        "tool_frame": "",  # the frame the tool metrics follow; "" = the wafer, else the arm's tip
+        "locked_joints": [],  # joint names held fixed (default: an example's gripper fingers)
+        "rotor_inertia": [1.34e-3, 1.74e-3],  # kg m² (kg on a prismatic axis), Table I
     },
     "plant": {
         "mass_scale": 1.0,  # the truth: Table I links as they are
@@ -59,7 +68,8 @@ DEFAULTS: dict[str, Any] = {
         "flex": {"enabled": True, "frequency_hz": 22.0, "damping": 0.02, "stiffness": [], "reading": "drive",
                  "distal_fraction": 0.24},
         "friction": {"coulomb": [0.3, 0.3], "viscous": [0.05, 0.05], "smoothing": 0.05},
-        "ripple": {"amplitude": [0.05, 0.05], "cycles_per_rev": 36.0},
+        # cycles per revolution of a rotary motor, per metre of a linear one (prismatic axes)
+        "ripple": {"amplitude": [0.05, 0.05], "cycles_per_rev": 36.0, "cycles_per_m": 200.0},
         "disturbance": {
             "load_torque": [0.0, 0.0],
             "start_s": 0.0,
@@ -70,7 +80,8 @@ DEFAULTS: dict[str, Any] = {
         "current_loop_lag_s": 0.0,  # first-order current loop time constant (0 = ideal)
         "wafer_friction": 0.3,  # μ between wafer and end effector (slip above μ g)
     },
-    "sensor": {"counts_per_rev": 262144, "noise_counts": 0.5, "seed": 1},
+    # counts_per_m: the linear encoders of prismatic axes; counts_per_rev = 0: every encoder ideal
+    "sensor": {"counts_per_rev": 262144, "noise_counts": 0.5, "seed": 1, "counts_per_m": 10000000},
     "controller": {
         "rate_hz": 2000.0,
         "feedback": "model-correction",
@@ -146,17 +157,19 @@ def _check(default: Any, value: Any, key: str) -> Any:
         if not isinstance(value, str):
             raise InputError(f"{key}: {value!r} is not allowed; it must be a string")
         return value
+    if key == "robot.locked_joints":
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise InputError(f"{key}: {value!r} is not allowed; a list of joint names")
+        return list(value)
     if isinstance(default, list):
         if isinstance(value, int | float) and not isinstance(value, bool) and default:
-            return [float(value)] * len(default)
+            return [float(value)]  # one for every motor (sized once the robot is known)
         if not isinstance(value, list) or any(
             isinstance(v, bool) or not isinstance(v, int | float) for v in value
         ):
             raise InputError(f"{key}: {value!r} is not allowed; it must be a list of numbers")
-        if default and len(value) != len(default):
-            raise InputError(
-                f"{key}: {value!r} has {len(value)} values; it needs {len(default)} (one per motor)"
-            )
+        if default and not value:
+            raise InputError(f"{key}: [] is not allowed; one value per motor or one for all")
         return [float(v) for v in value]
     raise AssertionError(key)
 
@@ -226,10 +239,24 @@ def resolve(
         scenario["trajectory"].update(RADIAL_DEFAULTS)
     for layer in layers:
         _merge(scenario, layer, ())
-    urdf = scenario["robot"]["urdf"]
+    given = {key for layer in layers for key in _dotted(layer)}
+    robot = scenario["robot"]
+    urdf = robot["urdf"]
     robots = [layer.get("robot") for layer in layers[1:]]
     overridden = any(isinstance(r, dict) and "urdf" in r for r in robots)  # then relative to the cwd
-    if urdf:
+    if robot["example"]:
+        if urdf:
+            raise InputError(
+                f"robot.example: {robot['example']!r} is not allowed with robot.urdf = {urdf!r}; give one"
+            )
+        from ddrobot.examples import example
+
+        path, entry = example(robot["example"])
+        robot["urdf"] = str(path)
+        robot["tool_frame"] = robot["tool_frame"] or entry.tool_frame
+        if "robot.locked_joints" not in given:
+            robot["locked_joints"] = list(entry.locked_joints)
+    elif urdf:
         try:
             p = Path(urdf).expanduser()
             if not p.is_absolute() and base_dir is not None and not overridden:
@@ -239,6 +266,7 @@ def resolve(
             raise InputError(f"robot.urdf: {urdf!r} is not allowed; not a usable path ({exc})") from None
     else:
         scenario["robot"]["urdf"] = str(BUNDLED_URDF)
+    _size_per_motor(scenario, given)
     feedback = scenario["controller"]["feedback"]
     if feedback not in FEEDBACK_VARIANTS:
         raise InputError(
@@ -246,6 +274,86 @@ def resolve(
         )
     ranges.check(scenario)
     return scenario
+
+
+def _dotted(layer: dict[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys a layer sets (its leaves; a list is a leaf)."""
+    out = []
+    for k, v in layer.items():
+        key = f"{prefix}{k}"
+        out.extend(_dotted(v, f"{key}.") if isinstance(v, dict) and key != "trajectory" else [key])
+    return out
+
+
+ROTOR_RATIO = 270.0  # link-side inertia over rotor inertia of the Table I arm's motor 1 (0.36 / 1.34e-3)
+
+
+def robot_defaults(model: Any) -> dict[str, Any]:
+    """Defaults of a robot other than the bundled arm (ASSUMED, docs/model.md): each rotor
+    (kg m², kg on a linear motor) 1/270 of its joint's link-side inertia at the neutral
+    configuration, the Table I arm's ratio, so that every drive has the paper's motor-side
+    picture; Table I's rotors on a radial arm's two motors; the URDF's effort limit as the torque
+    limit (30 N m, 600 N where it gives none); the URDF's own tool link as the payload."""
+    from ddrobot.model import TABLE_I_ROTOR_INERTIA
+
+    effort = model.joint_limits()[3]
+    prismatic = [kind == "prismatic" for kind in model.joint_kinds]
+    rotor = (np.diag(model.without_rotors().mass_matrix(model.neutral())) / ROTOR_RATIO).tolist()
+    limit = [float(e) if np.isfinite(e) else (600.0 if p else 30.0) for e, p in zip(effort, prismatic, strict=True)]
+    for i, j in zip(model.arm_motors, TABLE_I_ROTOR_INERTIA, strict=False):
+        rotor[i], limit[i] = j, 30.0
+    return {"robot.rotor_inertia": rotor, "plant.torque_limit": limit, "plant.payload.use_urdf": True}
+
+
+def robot_model_args(scenario: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of :meth:`ddrobot.model.RobotModel.from_urdf` a scenario's robot table
+    gives (its path, drive, tool frame, locked joints)."""
+    robot = scenario["robot"]
+    return {
+        "drive": robot["drive"] or None,
+        "tool_frame": robot["tool_frame"] or None,
+        "locked_joints": tuple(robot["locked_joints"]),
+    }
+
+
+def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
+    """Every per-motor key sized to the robot's motor count (module docstring)."""
+    from ddrobot.model import RobotModel
+
+    urdf = scenario["robot"]["urdf"]
+    if not Path(urdf).is_file():
+        raise InputError(f"robot.urdf: file {urdf!r} does not exist")
+    try:
+        model = RobotModel.from_urdf(urdf, **robot_model_args(scenario))
+    except InputError as exc:
+        raise InputError(exc.args[0] if str(exc).startswith("robot.") else f"robot.urdf: {exc}") from None
+    n = model.nq
+    bundled = model.is_radial_arm and model.nq == 2
+    defaults = {} if bundled else robot_defaults(model)
+    if "plant.payload.use_urdf" not in given and "plant.payload.use_urdf" in defaults:
+        scenario["plant"]["payload"]["use_urdf"] = True
+    for key in ranges.PER_MOTOR:
+        section, *rest = key.split(".")
+        node = scenario[section]
+        for part in rest[:-1]:
+            node = node[part]
+        value = node[rest[-1]]
+        if not value and key == "plant.flex.stiffness":
+            continue  # [] = from frequency_hz
+        if value == get(DEFAULTS, key):  # the paper's value, given or not (the paper's file has it)
+            given = given - {key}
+        if key not in given and key in defaults:
+            value = defaults[key]
+        elif key not in given and len(set(value)) == 1:
+            value = value[:1]
+        if len(value) == 1:
+            value = value * n
+        if len(value) != n:
+            raise InputError(
+                f"{key}: {value!r} has {len(value)} values; the robot has {n} motors "
+                f"({', '.join(model.motor_names)}): give {n} or one for all"
+            )
+        node[rest[-1]] = value
 
 
 def load(

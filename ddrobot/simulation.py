@@ -38,10 +38,12 @@ from ddrobot.integrate import IntegrationError, Stepper
 from ddrobot.kinematics import MID_STROKE_RADIUS, wafer_motion
 from ddrobot.metrics import ESTIMATES, compute_metrics
 from ddrobot.model import RobotModel
+from ddrobot.moves import build_robot_move, tool_positions
 from ddrobot.payload import Payload
 from ddrobot.plant import Friction, LoadDisturbance, Plant, PlantParams, Ripple
+from ddrobot.scenario import robot_model_args
 from ddrobot.sensors import Encoder
-from ddrobot.trajectory import Reference, build_move
+from ddrobot.trajectory import Reference
 
 __all__ = [
     "ENGINES",
@@ -95,6 +97,7 @@ def build_robot(
         rotor_inertia=robot["rotor_inertia"],
         mass_scale=scale,
         urdf_xml=urdf_xml,
+        **robot_model_args(scenario),
     )
 
 
@@ -113,13 +116,15 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
             flex = _springs(build_robot(scenario, controller=False, urdf_xml=urdf_xml, as_built=True),
                             distal, p["flex"]["frequency_hz"], p["flex"]["damping"])  # fmt: skip
     fr, rp, ds = p["friction"], p["ripple"], p["disturbance"]
+    linear = np.array([kind == "prismatic" for kind in model.joint_kinds])
+    wavenumber = np.where(linear, 2 * np.pi * rp["cycles_per_m"], rp["cycles_per_rev"])
     if fr["smoothing"] <= 0:
         raise InputError(f"plant.friction.smoothing: {fr['smoothing']} rad/s must be > 0")
     params = PlantParams(
         friction=Friction(np.array(fr["coulomb"]), np.array(fr["viscous"]), fr["smoothing"])
         if any(fr["coulomb"]) or any(fr["viscous"])
         else None,
-        ripple=Ripple(np.array(rp["amplitude"]), rp["cycles_per_rev"]) if any(rp["amplitude"]) else None,
+        ripple=Ripple(np.array(rp["amplitude"]), wavenumber) if any(rp["amplitude"]) else None,
         load=LoadDisturbance(
             np.array(ds["load_torque"]),
             ds["start_s"],
@@ -136,16 +141,17 @@ def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:
 
 def _springs(model: RobotModel, distal: float | None, frequency_hz: float, damping: float) -> FlexibleDrive:
     """The springs whose lowest mode (locked-rotor; free for a ``distal`` split) is at
-    ``frequency_hz`` on ``model`` at mid-stroke."""
+    ``frequency_hz`` on ``model`` at its neutral configuration (mid-stroke on the radial arm)."""
     rotor_side, link = sides(model, distal)
-    theta = model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    theta = model.neutral()
     return FlexibleDrive.from_frequency(link, theta, HZ * frequency_hz, damping, rotor_side)
 
 
 def build_feedforward(scenario: dict[str, Any], model: RobotModel) -> ComplianceFeedforward:
     """The compliance feedforward of a resolved scenario on the controller's ``model``.
 
-    With ``controller.feedforward.from_model``: C = K̂⁻¹ M̂_link(θ) at mid-stroke, from the
+    With ``controller.feedforward.from_model``: C = K̂⁻¹ M̂_link(θ) at the neutral configuration
+    (mid-stroke on the radial arm), from the
     controller's model split where ``controller.feedforward.reading`` puts the spring and springs
     K̂ set by its estimate ``frequency_hz`` of the mode (the rule of ``plant.flex``).
     """
@@ -155,8 +161,16 @@ def build_feedforward(scenario: dict[str, Any], model: RobotModel) -> Compliance
     distal = ff["distal_fraction"] if ff["reading"] == "distal" else None
     springs = _springs(model, distal, ff["frequency_hz"], 0.0)
     link = sides(model, distal)[1]
-    theta = model.inverse_kinematics(MID_STROKE_RADIUS, 0.0)
+    theta = model.neutral()
     return ComplianceFeedforward(link.mass_matrix(theta) / springs.stiffness[:, None])
+
+
+def build_encoder(scenario: dict[str, Any], model: RobotModel) -> Encoder:
+    """The encoders of a resolved scenario: rotary ones, linear ones (counts per metre) on
+    prismatic axes."""
+    s = scenario["sensor"]
+    linear = tuple(kind == "prismatic" for kind in model.joint_kinds)
+    return Encoder(s["counts_per_rev"], s["noise_counts"], s["seed"], s["counts_per_m"], linear)
 
 
 def build_servo(scenario: dict[str, Any], model: RobotModel) -> ServoController:
@@ -232,12 +246,10 @@ def simulate(
     dt = 1.0 / c["rate_hz"]
     plant = build_plant(scenario, urdf_xml)
     servo = build_servo(scenario, build_robot(scenario, controller=True, urdf_xml=urdf_xml))
-    encoder = Encoder(
-        scenario["sensor"]["counts_per_rev"], scenario["sensor"]["noise_counts"], scenario["sensor"]["seed"]
-    )
-    move = build_move(traj)
+    encoder = build_encoder(scenario, plant.model)
+    move = build_robot_move(traj)
     n_ticks = int(round((move.duration + settle) / dt)) + 1
-    ref = move.sample(np.arange(n_ticks) * dt, plant.model.arm)
+    ref = move.sample(np.arange(n_ticks) * dt, plant.model)
     rotor = build_feedforward(scenario, servo.motion.dynamics).rotor_reference(
         ref.theta, ref.dtheta, ref.ddtheta, dt
     )
@@ -267,7 +279,9 @@ def simulate(
         "diverged_at_s": diverged_at,
         "stopped_on_saturation_at_s": saturated_at,
         "natural_frequencies_hz": plant.natural_frequencies(
-            plant.model.inverse_kinematics(MID_STROKE_RADIUS, float(ref.direction[0]))
+            plant.model.neutral()
+            if ref.direction is None
+            else plant.model.inverse_kinematics(MID_STROKE_RADIUS, float(ref.direction[0]))
         ),
         "sim_time_s": sim_time,
         "move_time_s": move.duration,
@@ -353,7 +367,7 @@ def run_compiled_loop(
     log = np.full((len(fl.LOGGED), n_ticks, n), np.nan)
     saturated = np.zeros((n_ticks, n), dtype=bool)
     refs = np.ascontiguousarray(np.stack([ref.theta, ref.dtheta, ref.ddtheta]), dtype=float)
-    sensor = np.array([encoder.resolution, float(encoder.noise_counts)])
+    sensor = np.concatenate([[float(encoder.noise_counts)], encoder.counts(n)])
     stops = np.array([rules.max_velocity, rules.max_twist, float(rules.stop_on_saturation)])
     bar = _progress(n_ticks, progress)
     k, status, event = 0, kernels.CONTINUE, 0.0
@@ -465,20 +479,32 @@ def _timeseries(
     log["theta_ref"], log["dtheta_ref"], log["ddtheta_ref"] = ref.theta[:n], ref.dtheta[:n], ref.ddtheta[:n]
     log["theta_ref_rotor"] = command.theta[:n]
     log["twist"] = log["theta_rotor"] - log["theta_link"]
-    wafer, wafer_vel, wafer_acc = wafer_motion(
-        plant.model.arm, log["theta_link"], log["dtheta_link"], log["ddtheta_link"]
-    )
-    target = ref.wafer_position[-1]
+    model = plant.model
+    finite = np.all(np.isfinite(log["theta_link"]), axis=1)
+    tool = np.full((n, 3), np.nan)
+    tool[finite] = tool_positions(model, log["theta_link"][finite])
+    tool_ref = ref.tool_position[:n]
     scalars = {
         "t": ref.t[:n],
-        "wafer_x": wafer[:, 0], "wafer_y": wafer[:, 1],
-        "wafer_ref_x": ref.wafer_position[:n, 0], "wafer_ref_y": ref.wafer_position[:n, 1],
-        "wafer_vx": wafer_vel[:, 0], "wafer_vy": wafer_vel[:, 1],
-        "wafer_ax": wafer_acc[:, 0], "wafer_ay": wafer_acc[:, 1],
-        "wafer_acc": np.linalg.norm(wafer_acc, axis=1),
-        "wafer_error": np.linalg.norm(wafer - ref.wafer_position[:n], axis=1),
-        "wafer_distance": np.linalg.norm(wafer - target, axis=1),
+        "tool_x": tool[:, 0], "tool_y": tool[:, 1], "tool_z": tool[:, 2],
+        "tool_ref_x": tool_ref[:, 0], "tool_ref_y": tool_ref[:, 1], "tool_ref_z": tool_ref[:, 2],
+        "tool_error": np.linalg.norm(tool - tool_ref, axis=1),
+        "tool_distance": np.linalg.norm(tool - ref.tool_position[-1], axis=1),
     }  # fmt: skip
+    if ref.wafer_position is not None:  # the radial arm: the wafer's planar motion, analytically
+        arm = list(model.arm_motors)
+        wafer, wafer_vel, wafer_acc = wafer_motion(
+            model.arm, log["theta_link"][:, arm], log["dtheta_link"][:, arm], log["ddtheta_link"][:, arm]
+        )
+        scalars |= {
+            "wafer_x": wafer[:, 0], "wafer_y": wafer[:, 1],
+            "wafer_ref_x": ref.wafer_position[:n, 0], "wafer_ref_y": ref.wafer_position[:n, 1],
+            "wafer_vx": wafer_vel[:, 0], "wafer_vy": wafer_vel[:, 1],
+            "wafer_ax": wafer_acc[:, 0], "wafer_ay": wafer_acc[:, 1],
+            "wafer_acc": np.linalg.norm(wafer_acc, axis=1),
+            "wafer_error": np.linalg.norm(wafer - ref.wafer_position[:n], axis=1),
+            "wafer_distance": np.linalg.norm(wafer - ref.wafer_position[-1], axis=1),
+        }  # fmt: skip
     arrays = {**{name: log[name] for name in MOTOR_SIGNALS}, **scalars}
     if not frame:
         return None, arrays

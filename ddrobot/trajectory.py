@@ -261,29 +261,34 @@ class RadialPath(NamedTuple):
 
 @dataclass(frozen=True, eq=False)
 class Reference:
-    """A sampled reference: motor space (the controller's θr, θ̇r, θ̈r) and the wafer's Cartesian path.
+    """A sampled reference: motor space (the controller's θr, θ̇r, θ̈r) and the tool's Cartesian path.
 
     Attributes
     ----------
     t : (N,) array
         Times, s.
-    theta, dtheta, ddtheta : (N, 2) arrays
-        Motor angles, rad, velocities, rad/s, and accelerations, rad/s².
-    wafer_position, wafer_velocity, wafer_acceleration : (N, 2) arrays
-        Wafer centre (x, y) in the base frame, m, m/s, m/s².
-    radius, direction : (N,) arrays
-        Radial position of the wafer, m, and arm direction, rad (unwrapped).
+    theta, dtheta, ddtheta : (N, n) arrays
+        Motor positions, velocities and accelerations: rad, rad/s, rad/s² (m, m/s, m/s² on a
+        prismatic axis).
+    wafer_position, wafer_velocity, wafer_acceleration : (N, 2) arrays or None
+        Wafer centre (x, y) in the base frame, m, m/s, m/s² (moves of the radial arm).
+    radius, direction : (N,) arrays or None
+        Radial position of the wafer, m, and arm direction, rad (unwrapped; the radial arm).
+    tool_position : (N, 3) array or None
+        The tool frame's origin in the base frame, m (filled in by
+        :func:`ddrobot.moves.robot_reference` for every robot).
     """
 
     t: np.ndarray
     theta: np.ndarray
     dtheta: np.ndarray
     ddtheta: np.ndarray
-    wafer_position: np.ndarray
-    wafer_velocity: np.ndarray
-    wafer_acceleration: np.ndarray
-    radius: np.ndarray
-    direction: np.ndarray
+    wafer_position: np.ndarray | None = None
+    wafer_velocity: np.ndarray | None = None
+    wafer_acceleration: np.ndarray | None = None
+    radius: np.ndarray | None = None
+    direction: np.ndarray | None = None
+    tool_position: np.ndarray | None = None
 
 
 def _ramp(start: float, end: float, profile: Profile, t: np.ndarray) -> tuple[np.ndarray, ...]:

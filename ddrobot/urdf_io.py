@@ -31,7 +31,7 @@ __all__ = [
 
 BUNDLED_URDF = Path(__file__).resolve().parent.parent / "urdf" / "ddr_vacuum_robot.urdf"
 
-SUPPORTED_JOINTS = ("revolute", "fixed")
+SUPPORTED_JOINTS = ("revolute", "continuous", "prismatic", "fixed")
 
 
 @dataclass(frozen=True)

@@ -142,6 +142,42 @@ def _single_run(paper: dict[str, Any], quick: bool) -> dict[str, Any]:
     return out
 
 
+ROBOTS = {  # name: the experiment it is timed on (experiments/)
+    "wafer_handler": "paper_radial_move.toml",
+    "theta_r_z": "z_lift_move.toml",
+    "ur5": "ur5_joint_move.toml",
+    "panda": "panda_cartesian_move.toml",
+}
+
+
+def _robot_figures(quick: bool) -> dict[str, Any]:
+    """Per robot: the compiled loop's real-time factor with model correction (best of 3, the
+    paper's settings otherwise) and, unless ``quick``, the deviation of its tool frame (and of
+    the rotor positions) from ``ode:dop853`` at rtol 1e-10 with ideal encoders."""
+    out: dict[str, Any] = {}
+    for name, file in ROBOTS.items():
+        scenario = sc.load(sc.EXPERIMENTS / file)
+        simulate(sc.resolve(scenario, {"trajectory.settle_s": 0.0}))  # warm: the first call builds the trees
+        wall, metrics = best_wall(scenario, 3)
+        entry = {
+            "experiment": f"experiments/{file}",
+            "motors": len(metrics["tracking_error_rms"]),
+            "real_time_factor": figure(metrics["sim_time_s"] / wall, "x"),
+            "wall_time_s": figure(wall, "s"),
+        }
+        if not quick:
+            ideal = sc.resolve(scenario, IDEAL_ENCODER)
+            a = simulate(ideal).timeseries
+            b = simulate(sc.resolve(ideal, REFERENCE)).timeseries
+            tool = np.sqrt(sum((a[f"tool_{x}"] - b[f"tool_{x}"]) ** 2 for x in "xyz")).max()
+            rotors = [c for c in a.columns if c.startswith("theta_rotor.")]
+            entry["max_tool_deviation_m"] = figure(float(tool), "m")
+            rotor = max(np.abs(a[c] - b[c]).max() for c in rotors)
+            entry["max_rotor_deviation"] = figure(float(rotor), "rad or m")
+        out[name] = entry
+    return out
+
+
 def _scipy_run(paper: dict[str, Any]) -> dict[str, Any]:
     wall, metrics = best_wall(sc.resolve(paper, SCIPY), 1)
     return {
@@ -260,6 +296,7 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     simulate(paper)  # compile or load the kernels before timing anything
     out: dict[str, Any] = {"environment": environment(), "components": _components(paper)}
     out["single_run"] = _single_run(paper, quick)
+    out["robots"] = _robot_figures(quick)
     if quick:
         return out
     out["scipy_run"] = _scipy_run(paper)

@@ -168,7 +168,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         (Path(args.out) / name).unlink(missing_ok=True)
     with writing(args.out):
         report = reproduce(args.out, workers=args.workers, progress=sys.stderr.isatty(), quick=args.quick,
-                           overrides=args.set or [])  # fmt: skip
+                           overrides=args.set or [], scenario=args.scenario)  # fmt: skip
     metrics = json.loads((report.parent / "metrics.json").read_text())
     claims = metrics["claims"]
     ti, sv = claims["tracking_improvement"], claims["synthetic_vs_best_other"]
@@ -197,33 +197,68 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
-    from ddrobot.analysis import analyze
+    from ddrobot.analysis import analyze, operating_point
     from ddrobot.atomic import check_folder, writing
     from ddrobot.simulation import build_robot
 
     scenario = sc.load(args.scenario, list(args.set or []))
-    lo, hi = build_robot(scenario, controller=False).arm.reach
-    if not lo < args.radius < hi:
-        raise InputError(
-            f"--radius: {args.radius:g} m is not allowed; inside the workspace, {lo:.4g} < r < {hi:.4g} m"
-        )
-    if not np.isfinite(args.direction):
-        raise InputError(f"--direction: {args.direction} is not allowed; a finite angle in rad")
+    # the configuration: radius and direction on the radial arm, --theta (N values) on any robot
+    robot = build_robot(scenario, controller=False)
+    names = ", ".join(robot.motor_names)
+    if args.theta is not None:
+        if args.radius is not None or args.direction is not None:
+            raise InputError("--theta: give either --theta or --radius/--direction, not both")
+        try:
+            values = [float(v) for v in args.theta.split(",")]
+        except ValueError:
+            raise InputError(f"--theta: {args.theta!r} is not allowed; {robot.nq} comma-separated numbers, "
+                             f"one per motor ({names})") from None  # fmt: skip
+        if len(values) != robot.nq:
+            raise InputError(f"--theta: {len(values)} values given; the robot has {robot.nq} motors "
+                             f"({names}): give {robot.nq} comma-separated values (rad; m on a prismatic "
+                             "axis)")  # fmt: skip
+        where = {"theta": np.array(values)}
+    elif not robot.is_radial_arm:
+        for flag, value in (("--radius", args.radius), ("--direction", args.direction)):
+            if value is not None:
+                raise InputError(f"{flag}: the robot ({names}) has no radial kinematics (the belt-driven "
+                                 "wafer arm's); give its configuration with --theta, or none for the "
+                                 "neutral one")  # fmt: skip
+        where = {}
+    else:
+        lo, hi = robot.arm.reach
+        if args.radius is not None and not lo < args.radius < hi:
+            raise InputError(
+                f"--radius: {args.radius:g} m is not allowed; inside the workspace, {lo:.4g} < r < {hi:.4g} m"
+            )
+        if args.direction is not None and not np.isfinite(args.direction):
+            raise InputError(f"--direction: {args.direction} is not allowed; a finite angle in rad")
+        where = {"radius": args.radius, "direction": args.direction}
+    try:
+        operating_point(robot, **where)
+    except InputError as exc:
+        raise InputError(f"--{exc}") from None  # "theta: ..." or "radius: ..."
     if not 0 < args.phase_margin < 90:
         raise InputError(f"--phase-margin: {args.phase_margin:g} is not allowed; degrees, 0 < value < 90")
     if not 0 < args.max_ms < 40:
         raise InputError(f"--max-ms: {args.max_ms:g} is not allowed; dB, 0 < value < 40")
     check_folder(args.out)
     with writing(args.out):
-        summary = analyze(scenario, args.out, radius=args.radius, direction=args.direction,
-                          phase_margin_deg=args.phase_margin, sensitivity_peak_db=args.max_ms)  # fmt: skip
+        summary = analyze(scenario, args.out, **where, phase_margin_deg=args.phase_margin,
+                          sensitivity_peak_db=args.max_ms, quick=args.quick)  # fmt: skip
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
+    motors = summary["motors"]
+    n, k = len(motors["names"]), motors["shown"] - 1
     print(
         f"linearized {summary['configuration']}; controller model / truth (M̂⁻¹M)_ii = "
         + ", ".join(f"{r:.3f}" for r in summary["model_ratio"])
     )
+    if any(summary["gravity"]["holding_torque"]):
+        held = zip(summary["gravity"]["holding_torque"], motors["efforts"], strict=True)
+        print("gravity: held at rest by " + ", ".join(f"{t:.3g} {e}" for t, e in held)
+              + " (its stiffness in the plant and in the computed torque)")  # fmt: skip
     for name, loop in summary["loop"].items():
         worst = loop["least_damped"][0] if loop["least_damped"] else None
         mode = (
@@ -238,8 +273,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     def num(values: list[float | None], fmt: str) -> str:
         return ", ".join("none" if v is None else format(v, fmt) for v in values)
 
-    print("margins, loop broken at each motor's torque (motor 1, 2; gain: up at the upper -180° crossing, "
-          "down at the lower one):")  # fmt: skip
+    listed = ", ".join(f"{i + 1} {name}" for i, name in enumerate(motors["names"]))
+    print(f"margins, loop broken at each motor's torque (motor {listed}; gain: up at the upper -180° "
+          "crossing, down at the lower one):")  # fmt: skip
     for name, m in summary["margins"].items():
         s = summary["sensitivity"][name]
         stable = summary["loop"][name]["stable"]
@@ -254,30 +290,41 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     for name, marks in summary["estimators_with_model_error"].items():
         at = marks["5_hz"]
         print(
-            f"{name:<17} at 5 Hz: gain {at['gain_db'][0]:+.2f} dB, phase {at['phase_deg'][0]:+.1f}° (motor 1)"
+            f"{name:<17} at 5 Hz: gain {at['gain_db'][k]:+.2f} dB, phase {at['phase_deg'][k]:+.1f}° "
+            f"(motor {k + 1})"
         )
-    print("radial reference step (linearized, no feedforward), wafer:")
+    if motors["point"] == "wafer":
+        print("radial reference step (linearized, no feedforward), wafer:")
+    else:
+        print(f"reference step of motor {k + 1} (linearized, no feedforward), its link position:")
     for name, step in summary["reference_step"].items():
-        r = step["radial"]
+        r = step["radial"] if motors["point"] == "wafer" else step["motor"][k]
         text = ("linearly unstable" if step["unstable"] else
                 f"overshoot {r['overshoot_pct']:.1f} %, rise {num([r['rise_time_ms']], '.1f')} ms, "
                 f"settles into 2 % in {num([r['settling_time_ms']], '.0f')} ms")  # fmt: skip
         print(f"{name:<17} {text}")
-    print("tracking a 2 Hz motor-1 reference, |link error| per rad (computed-torque feedforward; compliance "
-          "feedforward as the scenario has it / without):")  # fmt: skip
+    unit = motors["units"][k]
+    print(f"tracking a 2 Hz motor-{k + 1} reference, |link error| per {unit} (computed-torque feedforward; "
+          "compliance feedforward as the scenario has it / without):")  # fmt: skip
     for name, tr in summary["tracking"].items():
         if tr["unstable"]:
             print(f"{name:<17} linearly unstable")
             continue
         i = tr["frequency_hz"].index(2.0)
-        with_ff, without = tr["link_rad_per_rad"][i][0], tr["link_without_feedforward_rad_per_rad"][i][0]
+        with_ff, without = tr["link_rad_per_rad"][i][k], tr["link_without_feedforward_rad_per_rad"][i][k]
         print(f"{name:<17} {with_ff:.2e} / {without:.2e}")
     guide = summary["guidance"]
-    crit = guide["criteria"]
-    print(f"tuning guidance for {guide['variant']} (stable, phase margin ≥ {crit['phase_margin_deg']:g}°, "
-          f"Ms ≤ {crit['sensitivity_peak_db']:g} dB; one parameter at a time):")  # fmt: skip
-    for line in guide["statements"]:
-        print(f"  - {line}")
+    if guide is None:
+        print("tuning guidance: skipped (--quick)")
+    else:
+        crit = guide["criteria"]
+        print(f"tuning guidance for {guide['variant']} (stable, phase margin ≥ "
+              f"{crit['phase_margin_deg']:g}°, Ms ≤ {crit['sensitivity_peak_db']:g} dB at each of the {n} "
+              "motors; one parameter at a time):")  # fmt: skip
+        for line in guide["statements"]:
+            print(f"  - {line}")
+    for note in summary["notes"]:
+        print(f"note: {note}")
     print(f"analysis: {args.out}/analysis.json, estimators.png, poles.png, loop.png, sensitivity.png, "
           "compliance.png, steps.png, tracking.png")
     return 0
@@ -397,6 +444,10 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.set_defaults(func=_cmd_simulate)
 
     rep = sub.add_parser("reproduce", help="the paper's experiment: every variant, figures, claims, report")
+    rep.add_argument(
+        "scenario", nargs="?",
+        help="a wafer handler's scenario TOML (default: the paper's; e.g. experiments/z_lift_move.toml)",
+    )  # fmt: skip
     rep.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
     rep.add_argument("--workers", type=int, help="worker processes (default: all cores)")
     rep.add_argument("--quick", action="store_true", help="skip the robustness grid and fair comparison")
@@ -410,14 +461,21 @@ def build_parser() -> argparse.ArgumentParser:
     an.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's radial move)")
     an.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
     an.add_argument("--out", required=True, help="output folder")
-    an.add_argument("--radius", type=float, default=0.45, metavar="M",
-                    help="wafer radius of the configuration, m (default 0.45: mid-stroke)")
-    an.add_argument("--direction", type=float, default=0.0, metavar="RAD",
-                    help="arm direction of the configuration, rad (default 0)")
+    an.add_argument("--radius", type=float, metavar="M",
+                    help="the radial wafer arm: wafer radius of the configuration, m (default 0.45: "
+                         "mid-stroke)")
+    an.add_argument("--direction", type=float, metavar="RAD",
+                    help="the radial wafer arm: arm direction of the configuration, rad (default 0)")
+    an.add_argument("--theta", metavar="V1,...,VN",
+                    help="any robot: the configuration, one value per motor in the URDF's order (rad; m on a "
+                         "prismatic axis), e.g. --theta=0,-1.2,1.5,-1.9,-1.57,0 (default: mid-stroke on the "
+                         "radial arm, else the neutral configuration, mid-range of each joint)")
     an.add_argument("--phase-margin", type=float, default=30.0, metavar="DEG",
                     help="tuning guidance: smallest phase margin, degrees (default 30)")
     an.add_argument("--max-ms", type=float, default=6.0, metavar="DB",
                     help="tuning guidance: largest sensitivity peak Ms, dB (default 6)")
+    an.add_argument("--quick", action="store_true",
+                    help="coarser: the loop on 300 frequencies instead of 1200, no tuning guidance (seconds)")
     an.add_argument("--json", action="store_true", help="print the summary as JSON")
     an.set_defaults(func=_cmd_analyze)
 
@@ -459,7 +517,10 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=_cmd_sweep)
 
     replay = sub.add_parser("replay", help="run the velocity estimators on a logged encoder signal")
-    replay.add_argument("log", help="CSV or Parquet: t (s), theta_encoder.m1, .m2 (rad); or a result folder")
+    replay.add_argument(
+        "log",
+        help="CSV or Parquet: t (s), theta_encoder.m1 … .mN (rad; m on a prismatic axis); or a result folder",
+    )
     replay.add_argument("--scenario", help="scenario TOML (default: the result folder's own, or the paper's)")
     replay.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
     replay.add_argument("--controller", action="store_true", help="also run the motion controller (τ, v, d̂)")

@@ -37,7 +37,7 @@ EXAMPLES: dict[str, Example] = {
     "double_pendulum": Example("double_pendulum_description/urdf/double_pendulum.urdf", "link2"),
     "z1": Example("z1_description/urdf/z1.urdf", "link06", ("jointGripper",)),
     "xarm7": Example("xarm_description/urdf/xarm7.urdf", "link7"),
-    "so100": Example("so_arm_description/urdf/so100.urdf", "gripper", ("gripper",)),
+    "so100": Example("so_arm_description/urdf/so100.urdf", "jaw", ("gripper",)),
 }
 
 

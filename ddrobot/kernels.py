@@ -736,11 +736,12 @@ def run_ticks(
 ) -> tuple[int, int, float]:  # fmt: skip
     """Run ticks k0 … k1 − 1 (or until a stop rule); returns (ticks done, status, event time s).
 
-    ``encoder``: noise (counts), then one count per motor (rad, or m on a linear axis; 0 = ideal); ``noise`` (N, n) standard-normal
-    draws; ``ref`` (3, N, n) reference angle, velocity, acceleration; ``signals`` (5, n) the servo
-    signals; ``pending`` (2, delay + 1, n) the computation delay rings of the torque commands and of
-    their v; the estimators get the v of tick k − 1 − ``aligned`` (``aligned`` = ``delay``: of the
-    torque that acted over the last period; 0: of the last command, a delay the servo ignores);
+    ``encoder``: noise (counts), then one count per motor (rad, or m on a linear axis; 0 = ideal);
+    ``noise`` (N, n) standard-normal draws; ``ref`` (3, N, n) reference angle, velocity,
+    acceleration; ``signals`` (5, n) the servo signals; ``pending`` (2, delay + 1, n) the
+    computation delay rings of the torque commands and of their v; the estimators get the v of
+    tick k − 1 − ``aligned`` (``aligned`` = ``delay``: of the torque that acted over the last
+    period; 0: of the last command, a delay the servo ignores);
     ``rules``: max rotor velocity (rad/s), max twist (rad), stop on saturation (1/0).
     Status: CONTINUE, FINISHED (the last tick of ``ref`` logged), SATURATED (stopped at the first
     clipped torque), DIVERGED (non-finite state, rotor too fast or twist too large).

@@ -304,7 +304,8 @@ class RobotModel:
         velocity, effort = np.array(pm.velocityLimit), np.array(pm.effortLimit)
         velocity[velocity <= 0] = np.inf
         effort[effort <= 0] = np.inf
-        lower[lower <= -WIDE_LIMIT], upper[upper >= WIDE_LIMIT] = -np.inf, np.inf
+        unset = (lower <= -WIDE_LIMIT) | (upper >= WIDE_LIMIT) | (lower == upper)  # 0 to 0: none given
+        lower[unset], upper[unset] = -np.inf, np.inf
         return lower, upper, velocity, effort
 
     def neutral(self) -> np.ndarray:
@@ -312,7 +313,9 @@ class RobotModel:
         direction 0) on the radial arm, Z at mid-travel; elsewhere the middle of each joint's
         range (0 for a joint without limits)."""
         lower, upper = self.joint_limits()[:2]
-        q = np.where(np.isfinite(lower) & np.isfinite(upper), 0.5 * (lower + upper), 0.0)
+        bounded = np.isfinite(lower) & np.isfinite(upper)
+        q = np.zeros(self.nq)
+        q[bounded] = 0.5 * (lower[bounded] + upper[bounded])
         theta = np.linalg.solve(self.T, q)
         if self._arm is not None:
             theta[list(self.arm_motors)] = self._arm.inverse(MID_STROKE_RADIUS, 0.0)

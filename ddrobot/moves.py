@@ -28,6 +28,7 @@ from ddrobot.model import RobotModel
 from ddrobot.trajectory import (
     DWELL_KEY,
     PROFILES,
+    TRAJECTORY_KEYS,
     MinimumJerk,
     Move,
     Profile,
@@ -118,8 +119,8 @@ class RadialRobotMove:
         if not robot.is_radial_arm:
             raise InputError(
                 f"trajectory.kind: {self.kind!r} is not allowed on this robot; radial moves need the "
-                "belt-driven radial arm (two absolute revolute motors and a mimic wrist); use 'joint' or "
-                "'cartesian'"
+                "belt-driven radial arm (two absolute revolute motors and a mimic wrist); give a 'joint' "
+                "move (trajectory.start, .end) or a 'cartesian' one (experiments/ur5_joint_move.toml)"
             )
         if robot.lift_motor is None and (self.z_start is not None or self.z_end is not None):
             raise InputError("trajectory.z_start: not allowed; the robot has no Z lift (a prismatic axis)")
@@ -256,19 +257,25 @@ def build_robot_move(settings: Mapping[str, Any]) -> RobotMove:
     """The move of a scenario's ``trajectory`` table, for any robot (module docstring).
 
     Radial kinds take ``z_start``/``z_end`` (m) besides :func:`ddrobot.trajectory.build_move`'s keys.
+    Keys of another kind are ignored (a scenario file's radial keys under ``--set
+    trajectory.kind=joint``); a key no kind knows is an error.
     """
     kind = settings.get("kind", "radial")
-    if kind == "joint":
-        return _joint(settings)
-    if kind == "cartesian":
-        from ddrobot.cartesian import cartesian_move
+    if kind in ("joint", "cartesian"):
+        from ddrobot.cartesian import CARTESIAN_KEYS, cartesian_move
 
-        return cartesian_move(settings)
+        own = JOINT_KEYS if kind == "joint" else CARTESIAN_KEYS
+        others = set(TRAJECTORY_KEYS) | set(LIFT_KEYS) | set(JOINT_KEYS) | set(CARTESIAN_KEYS)
+        mine = {k: v for k, v in settings.items() if k in own or k not in others}  # others' keys: ignored
+        return _joint(mine) if kind == "joint" else cartesian_move(mine)
     if kind not in RADIAL_KINDS:
         allowed = ", ".join((*RADIAL_KINDS, "joint", "cartesian"))
         raise InputError(f"trajectory.kind: {kind!r} is not allowed; use one of {allowed}")
+    from ddrobot.cartesian import CARTESIAN_KEYS
+
     lift = {k: _number(f"trajectory.{k}", settings[k], "m") for k in LIFT_KEYS if k in settings}
-    move = build_move({k: v for k, v in settings.items() if k not in LIFT_KEYS})
+    others = (set(JOINT_KEYS) | set(CARTESIAN_KEYS) | set(LIFT_KEYS)) - set(TRAJECTORY_KEYS)
+    move = build_move({k: v for k, v in settings.items() if k not in others})
     return RadialRobotMove(move, lift.get("z_start"), lift.get("z_end", lift.get("z_start")))
 
 

@@ -88,9 +88,15 @@ def replace_link_inertia(
         raise InputError(f"payload: the model has no frame {frame_name!r}")
     frame = model.frames[model.getFrameId(frame_name)]
     joint = frame.parentJoint
-    body = model.inertias[joint]
-    body = body - frame.placement.act(spatial_inertia(old)) + frame.placement.act(spatial_inertia(new))
-    model.inertias[joint] = body
+    # in dynamic parameters (m, m c, I): removing a body's only link leaves zero mass, where
+    # pin.Inertia's centre of mass c = (m c) / m would be NaN
+    params = (
+        model.inertias[joint].toDynamicParameters()
+        - frame.placement.act(spatial_inertia(old)).toDynamicParameters()
+        + frame.placement.act(spatial_inertia(new)).toDynamicParameters()
+    )
+    empty = abs(params[0]) <= 1e-12 * max(1.0, float(np.abs(params).max()))
+    model.inertias[joint] = pin.Inertia.Zero() if empty else pin.Inertia.FromDynamicParameters(params)
 
 
 def write_payload_urdf(

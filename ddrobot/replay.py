@@ -139,7 +139,13 @@ def replay(
     from ddrobot.simulation import build_feedforward, build_robot, build_servo
 
     n = log.theta.shape[1]
-    servo = build_servo(scenario, build_robot(scenario, controller=True))
+    model = build_robot(scenario, controller=True)
+    if model.nq != n:
+        raise InputError(
+            f"LOG: {log.source} has {n} encoder columns; the scenario's robot has {model.nq} motors "
+            f"({', '.join(model.motor_names)})"
+        )
+    servo = build_servo(scenario, model)
     columns: dict[str, np.ndarray] = {"t": log.t}
     columns.update({f"theta_encoder.m{i + 1}": log.theta[:, i] for i in range(n)})
     summary: dict[str, Any] = {
@@ -150,10 +156,10 @@ def replay(
     if controller:
         ref = [log.columns(p) for p in ("theta_ref", "dtheta_ref", "ddtheta_ref")]
         if any(r is None for r in ref):
-            from ddrobot.trajectory import build_move
+            from ddrobot.moves import build_robot_move
 
-            move = build_move(scenario["trajectory"])
-            sampled = move.sample(log.t - log.t[0], build_robot(scenario, controller=False).arm)
+            move = build_robot_move(scenario["trajectory"])
+            sampled = move.sample(log.t - log.t[0], build_robot(scenario, controller=False))
             ref = [sampled.theta, sampled.dtheta, sampled.ddtheta]
             summary["reference"] = "the scenario's trajectory, sampled at t - t[0]"
         else:

@@ -30,6 +30,7 @@ from ddrobot.analysis import (
 )
 from ddrobot.atomic import atomic_write
 from ddrobot.claims import THRESHOLDS, evaluate_claims, headline, study_headline
+from ddrobot.errors import InputError
 from ddrobot.metrics import disturbance_response
 from ddrobot.report import write_report
 from ddrobot.results import read_timeseries, write_json
@@ -81,14 +82,14 @@ FAIR_GRIDS = {"conventional": FAIR_GRID, "notch": FAIR_GRID, "model-correction":
 # magnitudes and frequencies here are ASSUMED (a step of about a third of the move's peak torque,
 # in the middle of the move; sines inside the 8 Hz servo band and near the 22 Hz structural mode).
 LOAD_EXPERIMENTS = {
-    "step": {"plant.disturbance.load_torque": [1.0, 1.0], "plant.disturbance.start_s": 0.5},
+    "step": {"plant.disturbance.load_torque": 1.0, "plant.disturbance.start_s": 0.5},
     "sine-5hz": {
-        "plant.disturbance.sine_amplitude": [0.5, 0.5],
+        "plant.disturbance.sine_amplitude": 0.5,
         "plant.disturbance.sine_frequency_hz": 5.0,
         "plant.disturbance.start_s": 0.0,
     },
     "sine-20hz": {
-        "plant.disturbance.sine_amplitude": [0.5, 0.5],
+        "plant.disturbance.sine_amplitude": 0.5,
         "plant.disturbance.sine_frequency_hz": 20.0,
         "plant.disturbance.start_s": 0.0,
     },
@@ -315,7 +316,6 @@ def robust_tuning_summary(folder: str | Path | None = None) -> dict[str, Any] | 
     ``best_other``: the variant other than model correction with the best objective; ``ratio``: its
     objective over model correction's (> 1: model correction is better).
     """
-    from ddrobot.errors import InputError
     from ddrobot.tune import SHIPPED_RESULT, read_tuning
 
     source = Path(folder) if folder is not None else SHIPPED_RESULT
@@ -510,32 +510,52 @@ def _best_of_both(engineer: dict[str, Any], paper: dict[str, Any]) -> None:
     eng["best_other"], eng["ratio"] = _ranking(eng["variants"])
 
 
+def _check_wafer_handler(base: dict[str, Any]) -> None:
+    """InputError unless the scenario's robot is a wafer handler (the claims are the wafer's)."""
+    from ddrobot.simulation import build_robot
+
+    robot = build_robot(base, controller=False)
+    if not robot.is_radial_arm or robot.spec.tool_frame != "wafer":
+        raise InputError(
+            f"reproduce: {base['robot']['urdf']!r} is not allowed; the paper's comparison and claims are "
+            "the wafer handler's (a belt-driven radial arm with a 'wafer' frame); run simulate, analyze, "
+            "sweep or tune on this robot"
+        )
+
+
 def reproduce(
     out: str | Path = "out/paper",
     workers: int | None = None,
     progress: bool = True,
     quick: bool = False,
     overrides: list[str] | dict[str, Any] = (),  # type: ignore[assignment]
+    scenario: str | Path | None = None,
 ) -> Path:
     """Run the paper's experiment and write figures, metrics.json and report.html into ``out``.
 
     ``quick`` skips the robustness grid and the fair-comparison search (tests use it);
     ``overrides`` (``--set``) change the paper's scenario, e.g. ``plant.flex.reading = "distal"``
-    to reproduce Figs. 4–7 and the claims under the distal reading of the mode.
+    to reproduce Figs. 4–7 and the claims under the distal reading of the mode. ``scenario``: run
+    the comparison and the claims on another scenario of a wafer handler (a radial arm with a
+    wafer frame, e.g. experiments/z_lift_move.toml); the review's studies and the shipped robust
+    tunings belong to the paper's scenario and are left out.
     """
     from ddrobot.figures import write_figures
     from ddrobot.playback import write_html
 
     t0 = time.perf_counter()
     folder = Path(out)
-    base = sc.load(sc.PAPER_SCENARIO, overrides)
+    source = Path(scenario).resolve() if scenario is not None else sc.PAPER_SCENARIO
+    base = sc.load(source, overrides)
+    paper = source == sc.PAPER_SCENARIO.resolve()
+    _check_wafer_handler(base)
     own = combination_of(base)
     main = [Job(v, sc.resolve(base, {"controller.feedback": v}), folder / v) for v in VARIANTS]
     robust, rows = ([], []) if quick else robustness_jobs(base)
     fair = [] if quick else fair_jobs(base)
     load = load_jobs(base, folder)
-    results = run_jobs(main + load + robust + fair + study_jobs(base, quick), workers, progress,
-                       desc="reproduce")  # fmt: skip
+    studied = study_jobs(base, quick) if paper else []
+    results = run_jobs(main + load + robust + fair + studied, workers, progress, desc="reproduce")
     variants = {v: results[v] for v in VARIANTS}
     servo = loop_analysis(base, folder)  # margins, S/T, compliance, steps; poles.png, loop.png, ...
     loops = {v: servo["loop"][v] for v in VARIANTS}
@@ -558,8 +578,10 @@ def reproduce(
         fair_result = fair_comparison(
             grid_runs, variants["model-correction"], linear, variants["conventional"]
         )
-    robust = robust_tuning_summary(sc.EXPERIMENTS / STUDY_TUNINGS[own])  # shipped for this combination
-    studies = study_summary(results, base, {"variants": variants, "fair": fair_result, "robust": robust})
+    robust, studies = None, {}
+    if paper:  # the shipped tuning of this combination, and the review's studies
+        robust = robust_tuning_summary(sc.EXPERIMENTS / STUDY_TUNINGS[own])
+        studies = study_summary(results, base, {"variants": variants, "fair": fair_result, "robust": robust})
     cutoff = base["controller"]["filter"]["cutoff_hz"]
     freqs = np.logspace(-0.5, np.log10(0.45 * base["controller"]["rate_hz"]), 300)
     response = estimator_response(base, freqs)
@@ -575,7 +597,7 @@ def reproduce(
     write_html([folder / "model-correction", folder / "conventional"], folder / "playback.html")
     metrics = {
         "schema": "ddrobot.reproduce/1",
-        "scenario": str(sc.PAPER_SCENARIO),
+        "scenario": str(source),
         "overrides": list(overrides) if not isinstance(overrides, dict) else overrides,
         "combination": "/".join(own),
         "variants": variants,

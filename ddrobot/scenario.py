@@ -245,13 +245,13 @@ def resolve(
     robots = [layer.get("robot") for layer in layers[1:]]
     overridden = any(isinstance(r, dict) and "urdf" in r for r in robots)  # then relative to the cwd
     if robot["example"]:
-        if urdf:
-            raise InputError(
-                f"robot.example: {robot['example']!r} is not allowed with robot.urdf = {urdf!r}; give one"
-            )
         from ddrobot.examples import example
 
         path, entry = example(robot["example"])
+        if urdf and Path(urdf).expanduser().resolve() != path.resolve():  # a resolved scenario has both
+            raise InputError(
+                f"robot.example: {robot['example']!r} is not allowed with robot.urdf = {urdf!r}; give one"
+            )
         robot["urdf"] = str(path)
         robot["tool_frame"] = robot["tool_frame"] or entry.tool_frame
         if "robot.locked_joints" not in given:
@@ -299,7 +299,8 @@ def robot_defaults(model: Any) -> dict[str, Any]:
     effort = model.joint_limits()[3]
     prismatic = [kind == "prismatic" for kind in model.joint_kinds]
     rotor = (np.diag(model.without_rotors().mass_matrix(model.neutral())) / ROTOR_RATIO).tolist()
-    limit = [float(e) if np.isfinite(e) else (600.0 if p else 30.0) for e, p in zip(effort, prismatic, strict=True)]
+    fallback = [600.0 if p else 30.0 for p in prismatic]  # N, N m
+    limit = [float(e) if np.isfinite(e) else f for e, f in zip(effort, fallback, strict=True)]
     for i, j in zip(model.arm_motors, TABLE_I_ROTOR_INERTIA, strict=False):
         rotor[i], limit[i] = j, 30.0
     return {"robot.rotor_inertia": rotor, "plant.torque_limit": limit, "plant.payload.use_urdf": True}
@@ -330,7 +331,8 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
     n = model.nq
     bundled = model.is_radial_arm and model.nq == 2
     defaults = {} if bundled else robot_defaults(model)
-    if "plant.payload.use_urdf" not in given and "plant.payload.use_urdf" in defaults:
+    paper_value = scenario["plant"]["payload"]["use_urdf"] == DEFAULTS["plant"]["payload"]["use_urdf"]
+    if ("plant.payload.use_urdf" not in given or paper_value) and "plant.payload.use_urdf" in defaults:
         scenario["plant"]["payload"]["use_urdf"] = True
     for key in ranges.PER_MOTOR:
         section, *rest = key.split(".")

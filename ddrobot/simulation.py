@@ -87,6 +87,9 @@ def build_robot(
     elif controller:
         cm = scenario["controller"]["model"]
         payload, scale = _payload(cm["payload_mass"], cm["payload_inertia"]), cm["mass_scale"]
+        own = scenario["plant"]["payload"]["use_urdf"] and robot["tool_frame"] != "wafer"
+        if cm["payload_mass"] == 0 and own:  # a robot without a wafer: its model keeps the URDF's tool link
+            payload = None
     else:
         pl = scenario["plant"]["payload"]
         payload = None if pl["use_urdf"] else _payload(pl["mass"], pl["inertia"], pl["offset"])

@@ -81,7 +81,9 @@ def format_summary(s: dict[str, Any]) -> str:
         f"moving mass  {s['total_mass']:.4f} kg; payload {s['payload']['mass']:.4g} kg, "
         f"{s['payload']['inertia']:.4g} kg m²",
         f"theta        {np.array2string(np.array(s['theta']), precision=4)} rad",
-        f"tool         {s['tool_frame']} at x, y, z = " + ", ".join(f"{v:.4f}" for v in s["tool_position"]) + " m",
+        f"tool         {s['tool_frame']} at x, y, z = "
+        + ", ".join(f"{v:.4f}" for v in s["tool_position"])
+        + " m",
         "gravity      " + ", ".join(f"{v:.4g}" for v in s["gravity"]) + " (N m; N on a prismatic axis)",
     ]
     for i, m_ in enumerate(s["motors"]):

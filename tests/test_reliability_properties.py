@@ -327,6 +327,8 @@ def test_frequencies_at_or_above_nyquist_are_refused(dt: float, factor: float) -
             build()
 
 
-def test_the_per_motor_keys_are_the_lists_of_the_defaults() -> None:
-    lists = sorted(k for k in ALL_KEYS if isinstance(_default(k), list))
+def test_the_per_motor_keys_are_the_lists_of_numbers_of_the_defaults() -> None:
+    names = {"robot.locked_joints"}  # the one list of strings (joint names)
+    lists = sorted(k for k in ALL_KEYS if isinstance(_default(k), list) and k not in names)
     assert lists == sorted(ranges.PER_MOTOR)
+    assert all(isinstance(_default(k), list) for k in names)

@@ -37,15 +37,15 @@
   </link>
 
   <!-- Joint 1: motor 1, absolute angle of the upper arm. Angles are never wrapped: the limits
-       (+-4 pi, ASSUMED) only bound the stroke. Velocity 100 rad/s and effort 200 N m on every
-       joint are ASSUMED bounds of what ddrobot simulates (sim.max_velocity is 100 rad/s), checked
-       against every move's reference; the drives' own peak torque is plant.torque_limit. -->
+       (+-4 pi, ASSUMED) only bound the stroke. Velocity 1000 rad/s and effort 10000 N m on every
+       joint say "no limit of the URDF's own" (ddrobot checks every reference against the URDF's
+       limits): the drives' peak torque is plant.torque_limit and sim.max_velocity ends a run. -->
   <joint name="shoulder" type="revolute">
     <parent link="base_link"/>
     <child link="upper_arm"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-12.566370614359172" upper="12.566370614359172" effort="200" velocity="100"/>
+    <limit lower="-12.566370614359172" upper="12.566370614359172" effort="10000" velocity="1000"/>
   </joint>
 
   <!-- Link 1, upper arm: L1 = 0.25 m, m1 = 2.32 kg, I1 = 3.45e-3 kg m^2 about its CG (Table I).
@@ -78,7 +78,7 @@
     <child link="forearm"/>
     <origin xyz="0.25 0 0.03" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-6.273185307179586" upper="-0.01" effort="200" velocity="100"/>
+    <limit lower="-6.273185307179586" upper="-0.01" effort="10000" velocity="1000"/>
   </joint>
 
   <!-- Link 2, forearm: L2 = 0.25 m, m2 = 1.69 kg, I2 = 2.25e-3 kg m^2 about its CG (Table I).
@@ -109,7 +109,7 @@
     <child link="end_effector"/>
     <origin xyz="0.25 0 0.03" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="0.005" upper="3.1365926535897932" effort="200" velocity="100"/>
+    <limit lower="0.005" upper="3.1365926535897932" effort="10000" velocity="1000"/>
     <mimic joint="elbow" multiplier="-0.5" offset="0"/>
   </joint>
 

@@ -20,6 +20,7 @@ from .filters import LowPassFilter, NotchFilter, NumericalDerivative
 from .observer import StateObserver
 
 __all__ = [
+    "ESTIMATES",
     "EXTERNAL_SIGNALS",
     "FEEDBACK_VARIANTS",
     "Connection",
@@ -51,6 +52,10 @@ class VelocityEstimates(NamedTuple):
     synthetic: np.ndarray
     notch: np.ndarray
     feedback: np.ndarray
+
+
+ESTIMATES = VelocityEstimates._fields[:-1]
+"""The estimates' names, in the order of the combined system's outputs (``feedback`` is one of them)."""
 
 
 EXTERNAL_SIGNALS = ("theta", "v_prev")

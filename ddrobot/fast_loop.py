@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from controllers import ServoController
+from controllers.velocity import ESTIMATES
 from ddrobot import kernels as k
 from ddrobot.fast_dynamics import tree_of
 from ddrobot.kernels import PlantKernel, ServoKernel
@@ -31,8 +32,8 @@ from ddrobot.sensors import Encoder
 __all__ = ["CHUNK", "LOGGED", "compile_kernels", "noise_stream", "plant_kernel", "servo_kernel"]
 
 LOGGED = (
-    "theta_rotor", "dtheta_rotor", "theta_link", "dtheta_link", "theta_encoder", "velocity_raw",
-    "velocity_filtered", "velocity_observed", "velocity_synthetic", "velocity_notch", "velocity_feedback",
+    "theta_rotor", "dtheta_rotor", "theta_link", "dtheta_link", "theta_encoder",
+    *(f"velocity_{name}" for name in ESTIMATES), "velocity_feedback",
     "v", "d_hat", "tau", "tau_applied", "ddtheta_link",
 )  # fmt: skip
 """Per-motor signals the kernel logs each tick, in the order of its log array's first axis."""

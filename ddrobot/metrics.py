@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
+from controllers.velocity import ESTIMATES as VELOCITY_ESTIMATES
+
 __all__ = [
     "DELAY_SEARCH_S",
     "ESTIMATES",
@@ -27,7 +29,7 @@ __all__ = [
 G = 9.80665  # m/s²
 SETTLE_BAND_M = 1e-4  # settling: the wafer stays within 0.1 mm of its target
 MOVE_AND_SETTLE_BAND_M = 50e-6  # move-and-settle: within ±50 µm
-ESTIMATES = ("raw", "filtered", "observed", "synthetic", "notch")
+ESTIMATES = VELOCITY_ESTIMATES  # the velocity estimates' names (controllers.velocity)
 # The rigid-body ("dominant dynamics", paper eq. 7) part of the rotor velocity: zero-phase 4th-order
 # Butterworth at 100 Hz, above the 8 Hz loop and 40 Hz observer, below the motor-side resonances
 # (≥ 300 Hz) that encoder noise excites and that no velocity feedback should follow.

@@ -65,7 +65,12 @@ def _absolute_map(pm: pin.Model, kinds: tuple[str, ...]) -> np.ndarray:
 def prepare_urdf(xml: str, locked: tuple[str, ...] = ()) -> str:
     """The URDF text Pinocchio loads: ``locked`` joints made fixed (at zero), continuous joints
     made revolute with limits ±WIDE_LIMIT (one coordinate per joint, as the kernels need)."""
-    root = ET.fromstring(xml)
+    if not locked and "continuous" not in xml:
+        return xml
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as exc:
+        raise InputError(f"urdf: malformed XML ({exc})") from None
     names = {j.get("name") for j in root.iter("joint") if j.find("parent") is not None}
     for name in locked:
         if name not in names:

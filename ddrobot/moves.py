@@ -116,6 +116,11 @@ class RadialRobotMove:
         return self.move.duration
 
     def check(self, robot: RobotModel, t: np.ndarray) -> None:
+        self.check_robot(robot)
+        self.move.check_workspace(robot.arm)
+
+    def check_robot(self, robot: RobotModel) -> None:
+        """InputError unless ``robot`` is a radial arm (with a lift if the move moves one)."""
         if not robot.is_radial_arm:
             raise InputError(
                 f"trajectory.kind: {self.kind!r} is not allowed on this robot; radial moves need the "
@@ -124,7 +129,6 @@ class RadialRobotMove:
             )
         if robot.lift_motor is None and (self.z_start is not None or self.z_end is not None):
             raise InputError("trajectory.z_start: not allowed; the robot has no Z lift (a prismatic axis)")
-        self.move.check_workspace(robot.arm)
 
     def sample(self, t: np.ndarray, robot: RobotModel) -> Reference:
         t = _times(t)

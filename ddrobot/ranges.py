@@ -130,7 +130,7 @@ RANGES: dict[str, Range] = {
     "plant.current_loop_lag_s": _nonneg("s", "0 = ideal current loop"),
     "plant.wafer_friction": _nonneg("", "μ between wafer and end effector"),
     "sensor.counts_per_rev": Range("", low=0.0, whole=True, note="0 = ideal, unquantized encoders"),
-    "sensor.counts_per_m": Range("", low=0.0, low_open=True, whole=True, note="linear encoders"),
+    "sensor.counts_per_m": Range("", low=1.0, whole=True, note="linear encoders"),
     "sensor.noise_counts": _nonneg("counts", "0 = no noise"),
     "sensor.seed": Range("", low=0.0, whole=True),
     "controller.rate_hz": _pos("Hz"),
@@ -304,7 +304,7 @@ def _check_trajectory(s: dict[str, Any], robot: Any) -> Any:
         move = build_robot_move(traj)
     if not isinstance(move, RadialRobotMove):
         return move
-    move.check(robot, np.zeros(1))
+    move.check_robot(robot)
     lo, hi = robot.arm.reach
     for key, r in _radii(move.move):
         if not lo < r < hi:

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from controllers.velocity import ESTIMATES
 from ddrobot import scenario as sc
 from ddrobot.errors import InputError
 
@@ -32,7 +33,7 @@ __all__ = ["PERIOD_TOLERANCE", "ReplayLog", "read_log", "replay", "replay_to_fol
 
 PERIOD_TOLERANCE = 0.01  # a sample period may differ from the median by 1 %
 ANGLE_PREFIXES = ("theta_encoder", "theta")
-ESTIMATE_NAMES = ("raw", "filtered", "observed", "synthetic", "notch")
+ESTIMATE_NAMES = ESTIMATES  # the velocity estimates' names (controllers.velocity)
 
 
 class ReplayLog:

@@ -559,6 +559,11 @@ def _estimator_section(est: dict[str, Any] | None, figure: str | None, folder: P
     )
 
 
+
+def _nonzero(value: float | list[float]) -> bool:
+    """A per-motor override (one number for all, or a list) that is not all zero."""
+    return any(value) if isinstance(value, list) else bool(value)
+
 def _load_section(load: dict[str, Any] | None, figure: str | None, folder: Path) -> str:
     if not load:
         return ""
@@ -573,9 +578,9 @@ def _load_section(load: dict[str, Any] | None, figure: str | None, folder: Path)
     for name, exp in load["experiments"].items():
         ov = {k.split(".")[-1]: v for k, v in exp["overrides"].items()}
         what = []
-        if any(ov.get("load_torque", [])):
+        if _nonzero(ov.get("load_torque", 0.0)):
             what.append(f"step of {fmt(ov['load_torque'])} N m")
-        if any(ov.get("sine_amplitude", [])):
+        if _nonzero(ov.get("sine_amplitude", 0.0)):
             what.append(f"sine of {fmt(ov['sine_amplitude'])} N m at {ov['sine_frequency_hz']:g} Hz")
         rows = [
             [v, fmt(r["peak_deviation_m"], 1e3), fmt(r["rms_deviation_m"], 1e3), fmt(r["peak_time_s"]),

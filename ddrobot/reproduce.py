@@ -279,7 +279,7 @@ def load_disturbance(folder: Path, results: dict[str, dict[str, Any]]) -> dict[s
     experiments: dict[str, Any] = {}
     for name, overrides in LOAD_EXPERIMENTS.items():
         start = overrides.get("plant.disturbance.start_s", 0.0)
-        sustained = any(overrides.get("plant.disturbance.sine_amplitude", [0.0]))
+        sustained = bool(np.any(overrides.get("plant.disturbance.sine_amplitude", 0.0)))
         runs = {}
         for v in VARIANTS:
             frame = read_timeseries(folder / LOAD_FOLDER / name / v)

@@ -322,6 +322,8 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
     from ddrobot.model import RobotModel
 
     urdf = scenario["robot"]["urdf"]
+    if Path(urdf).is_dir():
+        raise InputError(f"robot.urdf: {urdf!r} is not allowed; it is not a file")
     if not Path(urdf).is_file():
         raise InputError(f"robot.urdf: file {urdf!r} does not exist")
     try:
@@ -353,7 +355,7 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
         if len(value) != n:
             raise InputError(
                 f"{key}: {value!r} has {len(value)} values; the robot has {n} motors "
-                f"({', '.join(model.motor_names)}): give {n} or one for all"
+                f"({', '.join(model.motor_names)}): give {n} (one per motor) or one for all"
             )
         node[rest[-1]] = value
 

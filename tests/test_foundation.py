@@ -68,7 +68,7 @@ def test_mass_scale_scales_links_not_payload_or_rotors() -> None:
         ('<mass value="1.69"/>', '<mass value="-1.69"/>', "mass -1.69"),
         ('ixx="0.00045"', 'ixx="-0.00045"', "positive definite"),
         ('ixx="0.00045"', 'ixx="0.01"', "triangle inequality"),
-        ('name="elbow" type="revolute"', 'name="elbow" type="prismatic"', "prismatic"),
+        ('name="elbow" type="revolute"', 'name="elbow" type="floating"', "'floating'; supported: revolute"),
         ("</robot>", "<link", "malformed XML"),
     ],
 )

@@ -42,6 +42,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> Path:
     _write(d, "not_robot.urdf", "<?xml version='1.0'?><model name='x'/>")
     _write(d, "negative_mass.urdf", urdf.replace('<mass value="2.32"/>', '<mass value="-1"/>', 1))
     _write(d, "prismatic.urdf", urdf.replace('type="revolute"', 'type="prismatic"', 1))
+    _write(d, "floating.urdf", urdf.replace('type="revolute"', 'type="floating"', 1))
     _write(d, "unequal.urdf", urdf.replace(ELBOW, '<origin xyz="0.30 0 0.03" rpy="0 0 0"/>', 1))
     _write(d, "short.urdf", urdf.replace(ELBOW, '<origin xyz="0.02 0 0.03" rpy="0 0 0"/>'))
     # scenarios
@@ -149,7 +150,7 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
     "torque-limit-3-motors": (_sim("plant.torque_limit=[1.0, 2.0, 3.0]"), ("torque_limit", "one per motor")),
     "rotor-inertia-zero-flex": (_sim("robot.rotor_inertia=0"), ("robot.rotor_inertia", "plant.flex.enabled")),
     "flex-damping-one": (_sim("plant.flex.damping=1"), ("plant.flex.damping", "< 1")),
-    "flex-stiffness-one-value": (_sim("plant.flex.stiffness=[1.0]"), ("flex.stiffness", "one per motor")),
+    "flex-stiffness-3-values": (_sim("plant.flex.stiffness=[1.0, 2.0, 3.0]"), ("stiffness", "one per motor")),
     "friction-smoothing-zero": (_sim("plant.friction.smoothing=0"), ("friction.smoothing", "> 0 rad/s")),
     "viscous-negative": (_sim("plant.friction.viscous=-0.05"), ("plant.friction.viscous", "each ≥ 0")),
     "payload-mass-negative": (_sim("plant.payload.mass=-1"), ("plant.payload.mass", "≥ 0 kg")),
@@ -175,7 +176,9 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
     "urdf-malformed": (_sim('robot.urdf="{d}/malformed.urdf"'), ("robot.urdf", "malformed XML")),
     "urdf-not-a-robot": (_sim('robot.urdf="{d}/not_robot.urdf"'), ("robot.urdf", "<robot>")),
     "urdf-negative-mass": (_sim('robot.urdf="{d}/negative_mass.urdf"'), ("robot.urdf", "mass -1.0 kg")),
-    "urdf-prismatic": (_sim('robot.urdf="{d}/prismatic.urdf"'), ("robot.urdf", "prismatic")),
+    # a prismatic shoulder loads (any robot), but it is no radial arm for the paper's radial move
+    "urdf-prismatic": (_sim('robot.urdf="{d}/prismatic.urdf"'), ("trajectory.kind", "radial arm")),
+    "urdf-floating": (_sim('robot.urdf="{d}/floating.urdf"'), ("robot.urdf", "floating")),
     "urdf-unequal-links": (_sim('robot.urdf="{d}/unequal.urdf"'), ("robot.urdf", "equal link lengths")),
     "urdf-workspace-misses-mid-stroke": (_sim('robot.urdf="{d}/short.urdf"'), ("robot.urdf", "mid-stroke")),
     "urdf-a-folder": (_sim('robot.urdf="{d}"'), ("robot.urdf", "not a file")),

@@ -168,7 +168,8 @@ def test_any_set_text_is_a_scenario_or_an_input_error(key: str, text: str) -> No
 
 def test_every_numeric_key_has_a_stated_range() -> None:
     """Every number (or list of numbers) in DEFAULTS and the radial move has a range."""
-    numeric = [k for k in ALL_KEYS if not isinstance(_default(k), bool | str)]
+    names = {"robot.locked_joints"}  # a list of joint names
+    numeric = [k for k in ALL_KEYS if not isinstance(_default(k), bool | str) and k not in names]
     unranged = [k for k in numeric if k not in ranges.RANGES and k not in ranges.RADII]
     assert unranged == []
 

@@ -25,19 +25,8 @@ import pinocchio as pin
 
 from ddrobot.errors import InputError
 from ddrobot.model import RobotModel
-from ddrobot.trajectory import (
-    DWELL_KEY,
-    PROFILES,
-    TRAJECTORY_KEYS,
-    MinimumJerk,
-    Move,
-    Profile,
-    Reference,
-    _number,
-    _profile,
-    _Table,
-    build_move,
-)
+from ddrobot.profiles import PROFILES, MinimumJerk, Profile, _number
+from ddrobot.trajectory import DWELL_KEY, TRAJECTORY_KEYS, Move, Reference, _profile, _Table, build_move
 
 __all__ = ["JOINT_KEYS", "JointMove", "RadialRobotMove", "RobotMove", "build_robot_move", "check_limits",
            "tool_positions"]  # fmt: skip

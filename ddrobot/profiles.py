@@ -1,0 +1,183 @@
+"""Normalized motion profiles s(t): 0 before the start, 1 after the end, at rest at both ends.
+
+A move scales a profile by its length (:mod:`ddrobot.trajectory` for the wafer arm's moves,
+:mod:`ddrobot.moves` for joint moves, :mod:`ddrobot.cartesian` for straight lines of the tool).
+Minimum jerk (a quintic of t/T) or an s-curve of limited velocity, acceleration and jerk; both are
+evaluated exactly with their derivatives.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+
+from ddrobot.errors import InputError
+
+__all__ = ["PROFILES", "MinimumJerk", "Profile", "ProfileSample", "SCurve"]
+
+PROFILES = ("minimum-jerk", "s-curve")
+
+
+def _number(name: str, value: Any, unit: str, positive: bool = False) -> float:
+    """``value`` as a float, or an InputError naming ``name`` if it is not a finite (positive) number."""
+    bound = " > 0" if positive else ""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise InputError(f"{name}: {value!r} is not allowed; it must be a finite number{bound} ({unit})")
+    if positive and value <= 0:
+        raise InputError(f"{name}: {value!r} {unit} is not allowed; it must be > 0")
+    return float(value)
+
+
+def _segment(knots: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the segment [knots[k], knots[k+1]) holding each time; times outside go to the end ones."""
+    return np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+
+
+# --------------------------------------------------------------------------------------- profiles
+class ProfileSample(NamedTuple):
+    """A normalized profile at some times: s (1), ṡ (1/s), s̈ (1/s²) and the jerk (1/s³)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+
+class Profile(Protocol):
+    """A normalized 1-D motion profile: s = 0 at t ≤ 0, s = 1 at t ≥ ``duration``, at rest at both ends."""
+
+    @property
+    def duration(self) -> float:
+        """Time from start to end, s."""
+        ...
+
+    @property
+    def distance(self) -> float | None:
+        """The move length the profile was shaped for (its limits are in those units); None if scale-free."""
+        ...
+
+    def evaluate(self, t: np.ndarray) -> ProfileSample:
+        """s and its time derivatives at times ``t`` (s), exact."""
+        ...
+
+
+@dataclass(frozen=True)
+class MinimumJerk:
+    """Minimum-jerk profile s = 10τ³ − 15τ⁴ + 6τ⁵, τ = t/T; peak s̈ = 10/√3 / T².
+
+    Parameters
+    ----------
+    duration : float
+        T, s (> 0).
+    """
+
+    duration: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "duration", _number("duration", self.duration, "s", positive=True))
+
+    @property
+    def distance(self) -> None:
+        """None: the profile is scale-free."""
+        return None
+
+    def evaluate(self, t: np.ndarray) -> ProfileSample:
+        """s, ṡ, s̈ and jerk at times ``t`` (s); at rest before 0 and after T."""
+        t = np.asarray(t, dtype=float)
+        T = self.duration
+        tau = np.clip(t / T, 0.0, 1.0)
+        jerk = np.where((t >= 0) & (t <= T), 60.0 * (1 - 6 * tau + 6 * tau**2) / T**3, 0.0)
+        return ProfileSample(
+            position=tau**3 * (10 - 15 * tau + 6 * tau**2),
+            velocity=30.0 * tau**2 * (1 - tau) ** 2 / T,
+            acceleration=60.0 * tau * (1 - tau) * (1 - 2 * tau) / T**2,
+            jerk=jerk,
+        )
+
+
+@dataclass(frozen=True)
+class SCurve:
+    """The classic 7-segment jerk-limited profile over ``distance``, from rest to rest.
+
+    Jerk +J, constant acceleration, jerk −J, cruise at v_max, then the mirror image. The
+    constant-acceleration segments vanish when a_max is not reached and the cruise when v_max is
+    not reached; the duration follows from the limits. The units are those of the move: m, m/s,
+    m/s², m/s³ for a radial move, rad, rad/s, ... for a rotational one. :meth:`evaluate` gives the
+    normalized s = x / distance.
+
+    Parameters
+    ----------
+    distance : float
+        Length of the move (> 0).
+    v_max, a_max, j_max : float
+        Peak velocity, acceleration and jerk (> 0).
+    """
+
+    distance: float
+    v_max: float
+    a_max: float
+    j_max: float
+    duration: float = field(init=False)
+    _knots: np.ndarray = field(init=False, repr=False, compare=False)
+    _jerks: np.ndarray = field(init=False, repr=False, compare=False)
+    _states: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        units = {
+            "distance": "m or rad",
+            "v_max": "m/s or rad/s",
+            "a_max": "m/s² or rad/s²",
+            "j_max": "m/s³ or rad/s³",
+        }
+        for name, unit in units.items():
+            object.__setattr__(
+                self, name, _number(f"s-curve {name}", getattr(self, name), unit, positive=True)
+            )
+        D, V, A, J = self.distance, self.v_max, self.a_max, self.j_max
+        if V * J >= A * A:  # the acceleration limit is reached on the way to v_max
+            tj, ta = A / J, V / A - A / J
+        else:
+            tj, ta = math.sqrt(V / J), 0.0
+        tv = (D - V * (2 * tj + ta)) / V
+        if tv < 0:  # v_max is not reached: the peak velocity v solves the distance instead
+            tv = 0.0
+            if D * J * J >= 2 * A**3:  # a_max still reached: v²/A + v A/J = D
+                tj = A / J
+                v = 0.5 * A * (-tj + math.sqrt(tj * tj + 4 * D / A))
+                ta = v / A - tj
+            else:  # a triangle in acceleration: D = 2 J tj³
+                tj, ta = (D / (2 * J)) ** (1 / 3), 0.0
+        durations = np.array([tj, ta, tj, tv, tj, ta, tj])
+        jerks = np.array([J, 0.0, -J, 0.0, -J, 0.0, J])
+        states = np.zeros((len(durations), 3))  # x, v, a at the start of each segment
+        for k in range(1, len(durations)):
+            x, v, a = states[k - 1]
+            dt, j = durations[k - 1], jerks[k - 1]
+            states[k] = (x + v * dt + a * dt**2 / 2 + j * dt**3 / 6, v + a * dt + j * dt**2 / 2, a + j * dt)
+        knots = np.concatenate([[0.0], np.cumsum(durations)])
+        object.__setattr__(self, "duration", float(knots[-1]))
+        object.__setattr__(self, "_knots", knots)
+        object.__setattr__(self, "_jerks", jerks)
+        object.__setattr__(self, "_states", states)
+
+    def evaluate(self, t: np.ndarray) -> ProfileSample:
+        """s, ṡ, s̈ and jerk (normalized by ``distance``) at times ``t`` (s); at rest outside [0, T]."""
+        t = np.asarray(t, dtype=float)
+        k = _segment(self._knots, t)
+        dt = t - self._knots[k]
+        x0, v0, a0 = self._states[k].T
+        j = self._jerks[k]
+        moving = (t >= 0) & (t < self.duration)
+        scale = np.where(moving, 1.0 / self.distance, 0.0)
+        return ProfileSample(
+            position=np.where(
+                t < self.duration, scale * (x0 + v0 * dt + a0 * dt**2 / 2 + j * dt**3 / 6), 1.0
+            ),
+            velocity=scale * (v0 + a0 * dt + j * dt**2 / 2),
+            acceleration=scale * (a0 + j * dt),
+            jerk=scale * j,
+        )

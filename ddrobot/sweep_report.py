@@ -188,15 +188,21 @@ def _best(ok: pd.DataFrame, sweep: SweepSpec, metrics: list[str]) -> pd.DataFram
 
 def render_summary(table: pd.DataFrame, sweep: SweepSpec) -> str:
     """The summary page of a sweep's table (:func:`ddrobot.sweep.load_results`)."""
+    from ddrobot.sweep import DEFAULT_METRICS
+
     ok = table[table["status"] == "ok"].copy()
-    missing = [m for m in sweep.metrics if m not in table.columns]
+    wanted = list(sweep.metrics)
+    if sweep.metrics == DEFAULT_METRICS:  # the defaults follow the robot: every motor, wafer or tool
+        point = "wafer_error_peak_m" if "wafer_error_peak_m" in table.columns else "tool_error_peak_m"
+        wanted = [c for c in table.columns if c.startswith("tracking_error_rms.m")] + [point]
+    missing = [m for m in wanted if m not in table.columns]
     if missing and len(ok):
         known = ", ".join(c for c in table.columns if c not in sweep.columns)
         raise InputError(
             f"sweep spec summary.metrics: {missing[0]!r} is not a column (results are kept; fix the spec "
             f"and rerun to rebuild the summary); columns: {known}"
         )
-    metrics = [m for m in sweep.metrics if m in table.columns]
+    metrics = [m for m in wanted if m in table.columns]
     ok[VARIANT] = _variant_labels(ok, sweep.variants)
     counts = table["status"].value_counts()
     status = ", ".join(f"{counts.get(s, 0)} {s}" for s in ("ok", "diverged", "failed"))

@@ -1,6 +1,8 @@
 """``ddrobot analyze``: the frequency-domain view of the estimators and the loop.
 
-Two linear views of one scenario, at rest at mid-stroke (r = 0.45 m):
+Two linear views of one scenario, at rest: on the radial wafer arm at mid-stroke (r = 0.45 m) or
+a given radius and direction, on any other robot at its neutral configuration (where the drive's
+springs are set) or a configuration θ given per motor:
 
 - each velocity estimate against the true velocity of a rigid unit-inertia axis (exact model, and
   with the scenario's model error): the filtered signal's phase lag, the observer's phase lead,
@@ -9,8 +11,17 @@ Two linear views of one scenario, at rest at mid-stroke (r = 0.45 m):
   friction; Coulomb friction and ripple are disturbances, not dynamics), discretized with its
   zero-order hold, closed with the controller's discrete estimators, disturbance observer, PD law
   and computation delay. Its poles say whether the variant is stable and which mode is least damped;
-  broken at one motor's torque command (the other loop closed), its loop transfer L gives the gain,
+  broken at one motor's torque command (the other loops closed), its loop transfer L gives the gain,
   phase and delay margins (python-control on the sampled response) and the peaks of S and T.
+
+Under gravity the rest is an equilibrium with load: the springs twisted by g, the motors holding
+τ₀ = g. The plant is linearized there (its gravity stiffness ∂g/∂θ included, no term of ∂M⁻¹/∂θ
+times an unbalanced torque), and so is the computed torque τ = M̂(θ) v + ĥ + ĝ(θ) of the controller's
+model: δτ = M̂ δv + ∂(M̂ v₀ + ĝ)/∂θ δθ with v₀ = M̂⁻¹(τ₀ − ĝ), the v that holds the arm.
+
+N motors, revolute (rad, N m) or prismatic (m, N): every per-motor figure is a list of N values.
+The wafer's figures (radial step, wafer compliance) are the radial arm's; other robots get the
+tool frame's position (x, y, z) instead, under ``tool_*`` names.
 
 The discrete coefficients of every block are exported for drive firmware.
 """
@@ -31,7 +42,8 @@ from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
 from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
-from ddrobot.plant import Friction, LoadDisturbance
+from ddrobot.moves import LIMIT_MARGIN
+from ddrobot.plant import Friction, LoadDisturbance, Plant
 from ddrobot.results import write_json
 from ddrobot.simulation import build_feedforward, build_plant, build_robot, build_servo
 
@@ -45,6 +57,8 @@ __all__ = [
     "estimator_error_summary",
     "estimator_response",
     "LinearLoop",
+    "Motors",
+    "OperatingPoint",
     "TUNING_KEYS",
     "linear_loop",
     "loop_analysis",
@@ -53,6 +67,7 @@ __all__ = [
     "loop_margins",
     "loop_margins_of",
     "loop_response",
+    "operating_point",
     "pole_summary",
     "radial_step",
     "reference_step",
@@ -71,22 +86,96 @@ def _channel(system: DiscreteSystem, motor: int) -> tuple[np.ndarray, ...]:
     return system.Ad[i], system.Bd[i], system.Cd[i], system.Dd[i]
 
 
+JOINT_UNITS = {"revolute": ("rad", "N m"), "prismatic": ("m", "N")}  # position and effort, per kind
+
+
+class OperatingPoint(NamedTuple):
+    """Where the loop is linearized, at rest: the link-side motor positions ``theta`` (rad or m)."""
+
+    theta: np.ndarray
+    source: str  # "radius" (the radial arm at a radius and direction), "neutral", "theta" (given)
+    radius: float | None  # m, the wafer's radius (the radial arm), else None
+    direction: float | None  # rad
+    description: str
+
+
+def _values(theta: np.ndarray, units: tuple[str, ...]) -> str:
+    return "[" + ", ".join(f"{v:.4g} {u}" for v, u in zip(theta, units, strict=True)) + "]"
+
+
+def operating_point(
+    model: Any, *, radius: float | None = None, direction: float | None = None, theta: Any = None
+) -> OperatingPoint:
+    """The configuration the analysis linearizes at on ``model`` (a RobotModel).
+
+    ``theta`` (N values, rad or m) is used on any robot. Without it: the radial wafer arm at
+    ``radius`` (m; default mid-stroke, 0.45 m) along ``direction`` (rad; default 0), a Z lift at
+    its neutral height; any other robot at :meth:`RobotModel.neutral` (mid-range of each joint,
+    where the drive's springs are set). A radius or direction on a robot without radial kinematics,
+    or both a radius and a θ, is an InputError.
+    """
+    names = ", ".join(model.motor_names)
+    if theta is not None:
+        if radius is not None or direction is not None:
+            raise InputError("theta: give either the configuration theta or a radius and direction, not both")
+        values = np.asarray(theta, dtype=float).ravel()
+        if values.shape != (model.nq,) or not np.all(np.isfinite(values)):
+            raise InputError(f"theta: {np.asarray(theta).tolist()} is not allowed; the robot has {model.nq} "
+                             f"motors ({names}): give {model.nq} finite values (rad or m)")  # fmt: skip
+        lower, upper = model.joint_limits()[:2]
+        q = model.T @ values
+        outside = [
+            f"{model.motor_names[i]} at {q[i]:.6g} outside [{lower[i]:.6g}, {upper[i]:.6g}] {model.units[i]}"
+            for i in range(model.nq)
+            if not lower[i] - LIMIT_MARGIN <= q[i] <= upper[i] + LIMIT_MARGIN
+        ]
+        if outside:
+            where = "; ".join(outside)
+            raise InputError(f"theta: {values.tolist()} is not allowed; it puts the joint {where}")
+        r = d = None
+        if model.is_radial_arm:
+            r, d = (float(x) for x in model.arm.radial(values[list(model.arm_motors)]))
+        return OperatingPoint(values, "theta", r, d, f"at rest at θ = {_values(values, model.units)} (given)")
+    if not model.is_radial_arm:
+        if radius is not None or direction is not None:
+            which = "radius" if radius is not None else "direction"
+            raise InputError(f"{which}: the robot ({names}) has no radial kinematics (the belt-driven wafer "
+                             "arm's); give the configuration theta, or none for its neutral one")  # fmt: skip
+        values = np.asarray(model.neutral(), dtype=float)
+        text = ("at rest at the neutral configuration (mid-range of each joint, where the springs are set), "
+                f"θ = {_values(values, model.units)}")  # fmt: skip
+        return OperatingPoint(values, "neutral", None, None, text)
+    r = MID_STROKE_RADIUS if radius is None else float(radius)
+    d = 0.0 if direction is None else float(direction)
+    values = np.asarray(model.inverse_kinematics(r, d), dtype=float)
+    text = f"at rest at r = {r:g} m, direction {d:g} rad"
+    if model.lift_motor is not None:
+        text += f", {model.motor_names[model.lift_motor]} at {values[model.lift_motor]:g} m"
+    return OperatingPoint(values, "radius", r, d, text)
+
+
+def _where(radius: float | None, direction: float | None, theta: Any) -> dict[str, Any]:
+    return {"radius": radius, "direction": direction, "theta": theta}
+
+
 def estimator_response(
     scenario: dict[str, Any],
     freqs_hz: np.ndarray,
     *,
-    radius: float = MID_STROKE_RADIUS,
-    direction: float = 0.0,
+    radius: float | None = None,
+    direction: float | None = None,
+    theta: Any = None,
 ) -> dict[str, Any]:
     """Each estimate / true velocity (complex, per motor) on a rigid axis, exact model and model error.
 
     The encoder reads θ = V/(jω); the observer and disturbance observer get the previous tick's
     v = ρ·jωV (ρ = 1 exact; with model error ρ = (M̂⁻¹M)_ii, the controller's model against the truth,
-    at the wafer's ``radius`` (m) along ``direction`` (rad)).
+    at the configuration of :func:`operating_point`: the wafer's ``radius`` (m) along ``direction``
+    (rad) on the radial arm, else ``theta`` or the neutral configuration).
     """
     true_model = build_robot(scenario, controller=False)
     ctrl_model = build_robot(scenario, controller=True)
-    theta0 = true_model.inverse_kinematics(radius, direction)
+    theta0 = operating_point(true_model, radius=radius, direction=direction, theta=theta).theta
     rho = np.diag(np.linalg.solve(ctrl_model.mass_matrix(theta0), true_model.mass_matrix(theta0)))
     estimator = build_servo(scenario, ctrl_model).estimator
     omega = 2 * np.pi * np.asarray(freqs_hz)
@@ -103,9 +192,68 @@ def estimator_response(
     return out
 
 
-def _linearized(scenario: dict[str, Any], radius: float, direction: float) -> dict[str, Any]:
-    """The plant linearized at rest at (``radius`` m, ``direction`` rad; viscous friction only) and the
-    servo."""
+def _equilibrium(plant: Plant, theta0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The state at rest with the link side at ``theta0`` (rad or m) and the motor torque that holds
+    it: each spring twisted by its share of gravity, K (θ_rotor − θ_link) = g_link(θ_link), and
+    τ₀ = that spring torque + the encoder side's own gravity (the proximal bodies of a distal
+    split); rigid: τ₀ = g(θ₀). Without gravity the springs are relaxed and τ₀ = 0."""
+    n = plant.n
+    y = plant.initial_state(theta0)
+    if plant.flex is None:
+        tau = np.asarray(plant.model.gravity(theta0), dtype=float)
+    else:
+        g_link = np.asarray(plant.link_model.gravity(theta0), dtype=float)
+        if np.any(g_link):
+            y[:n] = theta0 + g_link / plant.flex.stiffness
+        tau = g_link + (plant.rotor_model.gravity(y[:n]) if plant.rotor_model is not None else 0.0)
+    if plant.params.current_lag_s > 0:
+        y[plant.n_mech :] = tau
+    return y, tau
+
+
+def _state_matrix(plant: Plant, y0: np.ndarray, tau0: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """A = ∂rhs/∂y at the equilibrium (``y0``, command ``tau0``), central differences (as
+    :meth:`Plant.linearize`, which differentiates at zero torque: the same A without gravity)."""
+    a = np.empty((plant.n_states, plant.n_states))
+    for j in range(plant.n_states):
+        dy = np.zeros(plant.n_states)
+        dy[j] = eps
+        a[:, j] = (plant.rhs(0.0, y0 + dy, tau0) - plant.rhs(0.0, y0 - dy, tau0)) / (2 * eps)
+    return a
+
+
+def _jacobian_of(f: Any, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """∂f/∂x by central differences (f: (n,) -> (m,))."""
+    return np.column_stack([(f(x + e) - f(x - e)) / (2 * eps) for e in eps * np.eye(len(x))])
+
+
+def _controller_stiffness(dynamics: Any, theta: np.ndarray, tau0: np.ndarray) -> np.ndarray:
+    """∂τ/∂θ of the computed torque at rest, τ = M̂(θ) v₀ + ĝ(θ) with v₀ = M̂⁻¹(τ₀ − ĝ) the v that
+    holds the equilibrium torque ``tau0`` (ĥ is quadratic in the velocity: no term at rest). Zero
+    for a model without gravity."""
+    gravity = getattr(dynamics, "gravity", None)
+    n = len(theta)
+    if gravity is None:
+        return np.zeros((n, n))
+    v0 = np.linalg.solve(dynamics.mass_matrix(theta), tau0 - gravity(theta))
+    if not (np.any(v0) or np.any(gravity(theta))):
+        return np.zeros((n, n))
+    return _jacobian_of(lambda th: dynamics.mass_matrix(th) @ v0 + gravity(th), theta)
+
+
+def _tool_jacobian(model: Any, theta: np.ndarray) -> np.ndarray:
+    """d(tool x, y, z)/dθ, m/rad (m/m on a prismatic axis), shape (3, nq)."""
+    import pinocchio as pin
+
+    pm = model.pin_model
+    frame = pm.getFrameId(model.spec.tool_frame)
+    jq = pin.computeFrameJacobian(pm, pm.createData(), model.T @ theta, frame, pin.LOCAL_WORLD_ALIGNED)
+    return jq[:3] @ model.T
+
+
+def _linearized(scenario: dict[str, Any], where: dict[str, Any]) -> dict[str, Any]:
+    """The plant linearized at rest at the :func:`operating_point` of ``where`` (viscous friction
+    only; at its gravity equilibrium) and the servo."""
     plant = build_plant(scenario)
     viscous = plant.params.friction.viscous if plant.params.friction is not None else np.zeros(plant.n)
     linear = dataclasses.replace(
@@ -113,15 +261,20 @@ def _linearized(scenario: dict[str, Any], radius: float, direction: float) -> di
                                           ripple=None, load=None, torque_limit=None),
     )  # fmt: skip
     n = plant.n
-    theta0 = plant.model.inverse_kinematics(radius, direction)
-    y0 = linear.initial_state(theta0)
+    point = operating_point(plant.model, **where)
+    theta0 = point.theta
+    y0, tau0 = _equilibrium(linear, theta0)
     # ∂rhs/∂τ; with a current-loop lag the command enters through the lag state, as the rhs has it
-    b = np.column_stack([(linear.rhs(0.0, y0, e) - linear.rhs(0.0, y0, -e)) / 2 for e in np.eye(n)])
+    b = np.column_stack([(linear.rhs(0.0, y0, tau0 + e) - linear.rhs(0.0, y0, tau0 - e)) / 2
+                         for e in np.eye(n)])  # fmt: skip
     servo = build_servo(scenario, build_robot(scenario, controller=True))
     if servo.estimator.feedback != "notch":  # its unused poles would pollute the list
         servo = dataclasses.replace(servo, estimator=dataclasses.replace(servo.estimator, notch=None))
-    return {"plant": plant, "linear": linear, "theta0": theta0, "y0": y0, "a": linear.linearize(theta0),
-            "b": b, "servo": servo, "n": n}  # fmt: skip
+    theta_encoder = np.array(linear.rotor_angle(y0))
+    stiffness = _controller_stiffness(servo.motion.dynamics, theta_encoder, tau0)
+    return {"plant": plant, "linear": linear, "theta0": theta0, "y0": y0, "tau0": tau0, "point": point,
+            "a": _state_matrix(linear, y0, tau0), "b": b, "servo": servo, "n": n,
+            "theta_encoder": theta_encoder, "controller_stiffness": stiffness}  # fmt: skip
 
 
 class LinearLoop(NamedTuple):
@@ -134,12 +287,13 @@ class LinearLoop(NamedTuple):
     load: np.ndarray  # (X, n): a link-side load torque held over the period, per motor
     reference: np.ndarray  # (X, n): a motor-angle reference (rad) held over the period, no feedforward
     link: np.ndarray  # indices of the link-side angles in X
-    jacobian: np.ndarray  # (2, n) m/rad: wafer position per motor angle at the configuration
+    jacobian: np.ndarray  # (2, n) m/rad: the wafer's (x, y) per motor angle; (3, n): the tool's (x, y, z)
     dt: float
     v_input: np.ndarray  # (X, n): an acceleration (rad/s²) added to v, held over the period
     kp: np.ndarray  # (n,) 1/s²: the PD gains of the loop
     kd: np.ndarray  # (n,) 1/s
     feedforward: np.ndarray  # (n, n) s²: the compliance feedforward C of the rotor reference
+    point: str = "wafer"  # what ``jacobian`` moves: "wafer" (the radial arm) or "tool" (any robot)
 
     @property
     def closed(self) -> np.ndarray:
@@ -148,19 +302,24 @@ class LinearLoop(NamedTuple):
 
 
 def linear_system(
-    scenario: dict[str, Any], *, radius: float = MID_STROKE_RADIUS, direction: float = 0.0
+    scenario: dict[str, Any],
+    *,
+    radius: float | None = None,
+    direction: float | None = None,
+    theta: Any = None,
 ) -> LinearLoop:
-    """The scenario's :class:`LinearLoop` at rest with the wafer at ``radius`` (m) along ``direction``
-    (rad); by default at mid-stroke."""
-    lin = _linearized(scenario, radius, direction)
-    n, servo, linear, y0 = lin["n"], lin["servo"], lin["linear"], lin["y0"]
+    """The scenario's :class:`LinearLoop` at rest at the :func:`operating_point`: on the radial arm
+    the wafer at ``radius`` (m; default mid-stroke) along ``direction`` (rad), else ``theta`` (N
+    values, rad or m) or the robot's neutral configuration."""
+    lin = _linearized(scenario, _where(radius, direction, theta))
+    n, servo, linear, y0, tau0 = lin["n"], lin["servo"], lin["linear"], lin["y0"], lin["tau0"]
     zero = np.zeros(n)
 
     def rhs_with_load(torque: np.ndarray) -> np.ndarray:
         loaded = dataclasses.replace(
             linear, params=dataclasses.replace(linear.params, load=LoadDisturbance(torque, 0.0, zero, 0.0))
         )
-        return loaded.rhs(0.0, y0, zero)
+        return loaded.rhs(0.0, y0, tau0)
 
     b_load = np.column_stack([(rhs_with_load(e) - rhs_with_load(-e)) / 2 for e in np.eye(n)])
     c = np.zeros((n, len(y0)))
@@ -172,7 +331,7 @@ def linear_system(
 
     phi, gamma = zoh(lin["b"])
     delay = scenario["controller"]["delay_samples"]
-    a, b, cmd, v_input = _loop(phi, gamma, servo, lin["theta0"], n, delay)
+    a, b, cmd, v_input = _loop(phi, gamma, servo, lin["theta_encoder"], n, delay, lin["controller_stiffness"])
     load = np.zeros((len(a), n))
     load[: len(y0)] = zoh(b_load)[1]
     link = np.asarray(linear.link_angle(np.arange(len(y0))))
@@ -180,8 +339,12 @@ def linear_system(
     kp, kd = np.broadcast_to(gains.kp, (n,)), np.broadcast_to(gains.kd, (n,))
     reference = v_input * kp[None, :]  # a reference θr adds Kp θr to v
     ff = build_feedforward(scenario, servo.motion.dynamics).compliance
-    jacobian = lin["plant"].model.jacobian(lin["theta0"])
-    return LinearLoop(a, b, cmd, load, reference, link, jacobian, servo.dt, v_input, kp, kd, ff)
+    model = lin["plant"].model
+    if model.is_radial_arm:
+        jacobian, point = model.jacobian(lin["theta0"]), "wafer"
+    else:
+        jacobian, point = _tool_jacobian(model, lin["theta0"]), "tool"
+    return LinearLoop(a, b, cmd, load, reference, link, jacobian, servo.dt, v_input, kp, kd, ff, point)
 
 
 def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -195,8 +358,10 @@ def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.nd
 
 def compliance(scenario: dict[str, Any] | LinearLoop, freqs_hz: np.ndarray) -> dict[str, np.ndarray]:
     """Closed-loop compliance: a load torque on the link side (held over each servo period) to the
-    link-side angle, rad/(N m), ``link`` (F, n, n) [frequency, angle, load], and to the wafer
-    position, m/(N m), ``wafer`` (F, n) [frequency, load] (the wafer Jacobian at mid-stroke)."""
+    link-side angle, rad/(N m) (m/N on a prismatic axis), ``link`` (F, n, n) [frequency, angle,
+    load], and to the wafer position, m/(N m), ``wafer`` (F, n) [frequency, load] (the wafer
+    Jacobian at the configuration); on a robot other than the radial arm the tool frame's (x, y, z)
+    position instead, under ``tool``."""
     loop = scenario if isinstance(scenario, LinearLoop) else linear_system(scenario)
     closed = loop.closed
     z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * loop.dt)
@@ -204,13 +369,15 @@ def compliance(scenario: dict[str, Any] | LinearLoop, freqs_hz: np.ndarray) -> d
     loads = np.broadcast_to(loop.load, (len(z), *loop.load.shape))
     h = np.linalg.solve(z[:, None, None] * eye - closed, loads)
     link_response = h[:, loop.link, :]
-    wafer = np.linalg.norm(np.einsum("wk,fkl->fwl", loop.jacobian, link_response), axis=1)
-    return {"link": link_response, "wafer": wafer}
+    moved = np.linalg.norm(np.einsum("wk,fkl->fwl", loop.jacobian, link_response), axis=1)
+    return {"link": link_response, loop.point: moved}
 
 
-def closed_loop_poles(scenario: dict[str, Any]) -> np.ndarray:
-    """Discrete closed-loop poles (z) of the scenario's loop linearized at rest at mid-stroke."""
-    return scipy.linalg.eigvals(linear_system(scenario).closed)
+def closed_loop_poles(scenario: dict[str, Any], **where: Any) -> np.ndarray:
+    """Discrete closed-loop poles (z) of the scenario's loop linearized at rest (at mid-stroke on the
+    radial arm, else the neutral configuration; ``where``: :func:`linear_system`'s radius,
+    direction or theta)."""
+    return scipy.linalg.eigvals(linear_system(scenario, **where).closed)
 
 
 def loop_response(
@@ -276,10 +443,13 @@ def loop_margins(response: np.ndarray, freqs_hz: np.ndarray, dt: float) -> dict[
     }
 
 
-def loop_margins_of(loop: LinearLoop, freqs_hz: np.ndarray) -> tuple[list[np.ndarray], dict[str, list[Any]]]:
-    """L broken at each motor's torque (the other closed) on ``freqs_hz``, and its
-    :func:`loop_margins`, each a list [motor 1, motor 2]. The peaks of S and T are refined on a
-    dense grid around the sampled maximum, so a sharp resonance is not under-read."""
+def loop_margins_of(
+    loop: LinearLoop, freqs_hz: np.ndarray, refine: int = 401
+) -> tuple[list[np.ndarray], dict[str, list[Any]]]:
+    """L broken at each motor's torque (the others closed) on ``freqs_hz``, and its
+    :func:`loop_margins`, each a list [motor 1, ..., motor N]. The peaks of S and T are refined on a
+    dense grid of ``refine`` points around the sampled maximum, so a sharp resonance is not
+    under-read."""
     responses, per_motor = [], []
     for m in range(loop.b.shape[1]):
         h = loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs_hz)
@@ -287,7 +457,7 @@ def loop_margins_of(loop: LinearLoop, freqs_hz: np.ndarray) -> tuple[list[np.nda
         peaks = (("sensitivity_peak", lambda x: 1 / (1 + x)), ("complementary_peak", lambda x: x / (1 + x)))
         for key, peak_of in peaks:
             k = int(np.argmax(np.abs(peak_of(h))))
-            near = np.linspace(freqs_hz[max(k - 1, 0)], freqs_hz[min(k + 1, len(freqs_hz) - 1)], 401)
+            near = np.linspace(freqs_hz[max(k - 1, 0)], freqs_hz[min(k + 1, len(freqs_hz) - 1)], refine)
             local = np.abs(peak_of(loop_response(loop.a, loop.b, loop.c, loop.dt, m, near)))
             margins[f"{key}_db"] = max(margins[f"{key}_db"], float(20 * np.log10(local.max())))
             if key == "sensitivity_peak":
@@ -312,26 +482,77 @@ def _save(fig: Any, path: Path) -> None:
     plt.close(fig)
 
 
+class Motors(NamedTuple):
+    """The motors as the figures label them."""
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]  # position: "rad" or "m"
+    efforts: tuple[str, ...]  # "N m" or "N"
+    shown: int = 0  # the motor the one-motor figures show (0-based): the radial arm's first arm motor
+
+    @classmethod
+    def of(cls, model: Any) -> Motors:
+        """The motors of a RobotModel."""
+        shown = model.arm_motors[0] if model.is_radial_arm else 0
+        units = tuple(JOINT_UNITS[k][0] for k in model.joint_kinds)
+        efforts = tuple(JOINT_UNITS[k][1] for k in model.joint_kinds)
+        return cls(tuple(model.motor_names), units, efforts, shown)
+
+    @classmethod
+    def default(cls, n: int) -> Motors:
+        """n revolute motors without names (the figures' default)."""
+        return cls(("",) * n, ("rad",) * n, ("N m",) * n, 0)
+
+    def label(self, i: int) -> str:
+        return f"motor {i + 1}" + (f" ({self.names[i]})" if self.names[i] else "")
+
+    def per(self, i: int) -> str:
+        """The unit of a compliance on motor i: rad/(N m) or m/N."""
+        effort = self.efforts[i]
+        return f"{self.units[i]}/({effort})" if " " in effort else f"{self.units[i]}/{effort}"
+
+
+def _grid(n: int, columns: int = 3) -> tuple[int, int]:
+    cols = min(n, columns)
+    return -(-n // cols), cols
+
+
+def _positive(values: np.ndarray) -> np.ndarray:
+    """NaN where a magnitude is not > 0 (a log axis cannot show it)."""
+    values = np.asarray(values, dtype=float)
+    return np.where(values > 0, values, np.nan)
+
+
 def loop_figures(
     responses: dict[str, list[np.ndarray]],
     freqs_hz: np.ndarray,
     folder: Path,
     margins: dict[str, dict[str, list[Any]]] | None = None,
+    motors: Motors | None = None,
 ) -> None:
-    """loop.png (Bode of L at motor 1, gain crossovers marked; with ``margins`` from
-    :func:`loop_margins` per variant, the phase and gain margins in the legend) and sensitivity.png
-    (|S|, |T|)."""
+    """loop.png (Bode of L at ``motors.shown``, motor 1 by default, gain crossovers marked; with
+    ``margins`` from :func:`loop_margins` per variant, the phase and gain margins in the legend and
+    a table of them for every motor) and sensitivity.png (|S|, |T| at every motor)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (mag, phase) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-    for name, (h, _) in responses.items():
+    n = len(next(iter(responses.values())))
+    motors = Motors.default(n) if motors is None else motors
+    k_m = motors.shown
+    rows = len(responses) + 1
+    fig = plt.figure(figsize=(max(8.0, 2.0 + 1.25 * n), 6.5 + (0.3 * rows + 0.4 if margins else 0.0)))
+    heights = [3.0, 3.0] + ([0.3 * rows + 0.4] if margins else [])
+    grid = fig.add_gridspec(len(heights), 1, height_ratios=heights)
+    mag = fig.add_subplot(grid[0])
+    phase = fig.add_subplot(grid[1], sharex=mag)
+    for name, per_motor in responses.items():
+        h = per_motor[k_m]
         label = name
         if margins is not None:
             m = margins[name]
-            label += f" (PM {_num(m['phase_deg'][0], '.0f')}°, GM {_num(m['gain_db'][0], '.1f')} dB)"
+            label += f" (PM {_num(m['phase_deg'][k_m], '.0f')}°, GM {_num(m['gain_db'][k_m], '.1f')} dB)"
         line = mag.semilogx(freqs_hz, 20 * np.log10(np.abs(h)), label=label)[0]
         deg = np.degrees(np.unwrap(np.angle(h)))
         crossing = np.nonzero(np.diff(np.sign(np.abs(h) - 1)))[0]
@@ -346,21 +567,44 @@ def loop_figures(
     mag.set_ylabel("|L| [dB]")
     phase.set_ylabel("phase of L [deg]")
     phase.set_xlabel("frequency [Hz]")
-    mag.set_title("Loop transfer broken at motor 1's torque input (motor 2 closed); dots: gain crossover")
+    others = "the other motor closed" if n == 2 else "the other motors closed"
+    title = f"Loop transfer broken at {motors.label(k_m)}'s torque input ({others}); dots: gain crossover"
+    mag.set_title(title if len(title) < 95 else title.replace("; dots", ";\ndots"), fontsize=10)
     mag.legend(fontsize=8)
+    if margins is not None:
+        table = fig.add_subplot(grid[2])
+        table.axis("off")
+        cells = [[f"{_num(m['phase_deg'][i], '.0f')}° / {_num(m['gain_db'][i], '.1f')} dB" for i in range(n)]
+                 for m in margins.values()]  # fmt: skip
+        heads = [f"motor {i + 1}" for i in range(n)]
+        drawn = table.table(cellText=cells, rowLabels=list(margins), colLabels=heads, cellLoc="center",
+                            bbox=[0.0, 0.0, 1.0, 1.0])  # fmt: skip
+        drawn.auto_set_font_size(False)
+        drawn.set_fontsize(7)
+        table.set_title("phase margin / gain margin (up) per motor, loop broken at that motor", fontsize=8)
     _save(fig, folder / "loop.png")
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for name in ("model-correction", "conventional"):
-        if name in responses:
-            h = responses[name][0]
+    shown = [name for name in ("model-correction", "conventional") if name in responses]
+    rows_s, cols = _grid(n)
+    fig, axes = plt.subplots(rows_s, cols, figsize=(max(8.0, 4.0 * cols), 0.7 + 3.3 * rows_s), squeeze=False,
+                             sharex=True)  # fmt: skip
+    for i in range(rows_s * cols):
+        ax = axes.flat[i]
+        if i >= n:
+            ax.axis("off")
+            continue
+        for name in shown:
+            h = responses[name][i]
             line = ax.semilogx(freqs_hz, 20 * np.log10(np.abs(1 / (1 + h))), label=f"S, {name}")[0]
             ax.semilogx(freqs_hz, 20 * np.log10(np.abs(h / (1 + h))), ls="--", color=line.get_color(),
                         label=f"T, {name}")  # fmt: skip
-    ax.axhline(6, color="k", lw=0.8, ls=":")
-    ax.set_ylabel("[dB]")
-    ax.set_xlabel("frequency [Hz]")
-    ax.set_title("Sensitivity S and complementary sensitivity T, motor 1")
-    ax.legend(fontsize=8)
+        ax.axhline(6, color="k", lw=0.8, ls=":")
+        ax.set_title(f"{motors.label(i)}", fontsize=9)
+        if i % cols == 0:
+            ax.set_ylabel("[dB]")
+        if i >= n - cols:
+            ax.set_xlabel("frequency [Hz]")
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle("Sensitivity S and complementary sensitivity T, loop broken at each motor", fontsize=10)
     _save(fig, folder / "sensitivity.png")
 
 
@@ -397,23 +641,24 @@ def load_step(
     Returns ``t`` (s), the link-angle deviation ``link`` (N, n) rad/(N m), the wafer deviation
     ``wafer`` (N,) m/(N m), and ``peak_wafer_m_per_nm``, ``peak_time_ms``, ``settling_time_ms``
     (after which the wafer deviation stays within 5 % of its peak around its final value); for a
-    linearly unstable loop ``unstable`` is True and the figures are None.
+    linearly unstable loop ``unstable`` is True and the figures are None. On a robot other than the
+    radial arm the tool's position: ``tool`` and ``peak_tool_m_per_nm`` (1 N on a prismatic axis).
     """
     loop = scenario if isinstance(scenario, LinearLoop) else linear_system(scenario)
-    n = loop.load.shape[1]
+    n, p = loop.load.shape[1], loop.point
     ticks = int(round(duration_s / loop.dt)) + 1
     t = np.arange(ticks) * loop.dt
     if _unstable(loop):  # no steady response to speak of
         nothing = np.full((ticks, n), np.nan)
-        return {"t": t, "link": nothing, "wafer": nothing[:, 0], "unstable": True,
-                "peak_wafer_m_per_nm": None, "peak_time_ms": None, "settling_time_ms": None}  # fmt: skip
+        return {"t": t, "link": nothing, p: nothing[:, 0], "unstable": True,
+                f"peak_{p}_m_per_nm": None, "peak_time_ms": None, "settling_time_ms": None}  # fmt: skip
     link = _response(loop, loop.load[:, motor], ticks, first=0)
-    wafer = np.linalg.norm(link @ loop.jacobian.T, axis=1)
-    peak = int(np.argmax(wafer))
-    settle = _settling(t, wafer, wafer[-1], 0.05 * wafer[peak])
+    moved = np.linalg.norm(link @ loop.jacobian.T, axis=1)
+    peak = int(np.argmax(moved))
+    settle = _settling(t, moved, moved[-1], 0.05 * moved[peak])
     return {
-        "t": t, "link": link, "wafer": wafer, "unstable": False,
-        "peak_wafer_m_per_nm": float(wafer[peak]), "peak_time_ms": 1e3 * float(t[peak]),
+        "t": t, "link": link, p: moved, "unstable": False,
+        f"peak_{p}_m_per_nm": float(moved[peak]), "peak_time_ms": 1e3 * float(t[peak]),
         "settling_time_ms": None if settle is None else 1e3 * float(settle),
     }  # fmt: skip
 
@@ -444,17 +689,18 @@ def reference_step(
     it from the second period on, as the simulation of a ``trajectory.kind = "step"`` does).
 
     Returns ``t`` (s), the link-side angles ``link`` (N, n) rad and the wafer displacement ``wafer``
-    (N, 2) m (the Jacobian at the configuration); ``unstable`` is True (and the responses NaN) for a
-    linearly unstable loop.
+    (N, 2) m (the Jacobian at the configuration; the tool's (N, 3), ``tool``, on a robot other than
+    the radial arm); ``unstable`` is True (and the responses NaN) for a linearly unstable loop.
     """
     loop = scenario if isinstance(scenario, LinearLoop) else linear_system(scenario)
     ticks = int(round(duration_s / loop.dt)) + 1
     t = np.arange(ticks) * loop.dt
     if _unstable(loop):
         nothing = np.full((ticks, len(loop.link)), np.nan)
-        return {"t": t, "link": nothing, "wafer": np.full((ticks, 2), np.nan), "unstable": True}
+        return {"t": t, "link": nothing, loop.point: np.full((ticks, len(loop.jacobian)), np.nan),
+                "unstable": True}  # fmt: skip
     link = _response(loop, loop.reference @ np.asarray(delta_theta, dtype=float), ticks, first=1)
-    return {"t": t, "link": link, "wafer": link @ loop.jacobian.T, "unstable": False}
+    return {"t": t, "link": link, loop.point: link @ loop.jacobian.T, "unstable": False}
 
 
 def tracking_response(
@@ -467,12 +713,14 @@ def tracking_response(
     default the loop's own ``feedforward``), so v gets (Kp + jω Kd − ω²)(I − ω² C) θr. Returns
     ``link`` (F, n, n) complex, the link-side error θr − θlink per unit reference [frequency,
     error motor, reference motor], and ``wafer`` (F, n) m/rad, the wafer error's magnitude per unit
-    reference on each motor (the Jacobian at the configuration). NaN for an unstable loop.
+    reference on each motor (the Jacobian at the configuration; ``tool``, the tool's, on a robot
+    other than the radial arm). NaN for an unstable loop.
     """
     freqs = np.asarray(freqs_hz, dtype=float)
     n = len(loop.link)
     if _unstable(loop):
-        return {"link": np.full((len(freqs), n, n), np.nan + 0j), "wafer": np.full((len(freqs), n), np.nan)}
+        return {"link": np.full((len(freqs), n, n), np.nan + 0j),
+                loop.point: np.full((len(freqs), n), np.nan)}  # fmt: skip
     c = loop.feedforward if compliance is None else np.asarray(compliance, dtype=float)
     w = 2 * np.pi * freqs
     z = np.exp(1j * w * loop.dt)
@@ -482,34 +730,60 @@ def tracking_response(
     drive = np.einsum("xn,fn,fnm->fxm", loop.v_input, law, shift)
     x = np.linalg.solve(z[:, None, None] * eye_x - loop.closed, drive)
     error = eye_n[None] - x[:, loop.link, :]
-    return {"link": error, "wafer": np.linalg.norm(np.einsum("wk,fkm->fwm", loop.jacobian, error), axis=1)}
+    moved = np.linalg.norm(np.einsum("wk,fkm->fwm", loop.jacobian, error), axis=1)
+    return {"link": error, loop.point: moved}
 
 
 def radial_step(loop: LinearLoop, radial_unit: np.ndarray, duration_s: float = 0.5) -> dict[str, Any]:
     """A 1 m step of the wafer's radial reference along ``radial_unit`` (2,), linearized: the motor
-    reference step J⁻¹·radial_unit, and the wafer's radial displacement per metre ``radial`` (N,)."""
-    step = reference_step(loop, np.linalg.solve(loop.jacobian, radial_unit), duration_s)
+    reference step J⁻¹·radial_unit (the least-norm one with a Z lift: the lift does not move the
+    wafer's x, y and stays), and the wafer's radial displacement per metre ``radial`` (N,). The
+    radial arm's only."""
+    if loop.point != "wafer":
+        raise InputError("radial step: the radial wafer arm's only; this robot's loop moves its tool frame")
+    jac = loop.jacobian
+    square = jac.shape[0] == jac.shape[1]
+    delta = np.linalg.solve(jac, radial_unit) if square else np.linalg.lstsq(jac, radial_unit, rcond=None)[0]
+    step = reference_step(loop, delta, duration_s)
     return {**step, "radial": step["wafer"] @ radial_unit}
 
 
 def compliance_figure(
-    compliances: dict[str, dict[str, np.ndarray]], freqs_hz: np.ndarray, path: Path
+    compliances: dict[str, dict[str, np.ndarray]],
+    freqs_hz: np.ndarray,
+    path: Path,
+    motors: Motors | None = None,
+    where: str = "closed loop, mid-stroke",
 ) -> None:
-    """compliance.png: link-side and wafer compliance of every variant for a load on motor 1."""
+    """compliance.png: for a load on each motor's link side, its link-side compliance (top) and the
+    wafer's (the tool's, on a robot other than the radial arm) (bottom), every variant."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (link, wafer) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    first = next(iter(compliances.values()))
+    n = first["link"].shape[1]
+    point = "wafer" if "wafer" in first else "tool"
+    motors = Motors.default(n) if motors is None else motors
+    fig, axes = plt.subplots(2, n, figsize=(max(8.0, 2.9 * n), 6.5), sharex=True, squeeze=False)
+    largest = max(float(np.nanmax(comp[point], initial=0.0)) for comp in compliances.values())
     for name, comp in compliances.items():
-        line = link.loglog(freqs_hz, np.abs(comp["link"][:, 0, 0]), label=name)[0]
-        wafer.loglog(freqs_hz, 1e6 * comp["wafer"][:, 0], color=line.get_color())
-    link.set_ylabel("link angle / load [rad/(N m)]")
-    wafer.set_ylabel("wafer / load [µm/(N m)]")
-    wafer.set_xlabel("frequency [Hz]")
-    link.set_title("Compliance: load torque on motor 1's link side (closed loop, mid-stroke)")
-    link.legend(fontsize=8)
+        for i in range(n):
+            line = axes[0, i].loglog(freqs_hz, _positive(np.abs(comp["link"][:, i, i])), label=name)[0]
+            moved = np.where(comp[point][:, i] > 1e-9 * largest, comp[point][:, i], np.nan)  # not rounding
+            axes[1, i].loglog(freqs_hz, 1e6 * moved, color=line.get_color())
+    for i in range(n):
+        if not any(np.nanmax(c[point][:, i], initial=0.0) > 1e-9 * largest for c in compliances.values()):
+            still = "the wafer's x, y do not move" if point == "wafer" else "the tool does not move"
+            ax = axes[1, i]
+            ax.text(0.5, 0.5, still, ha="center", va="center", transform=ax.transAxes, fontsize=8)
+        axes[0, i].set_title(motors.label(i), fontsize=9)
+        axes[0, i].set_ylabel(f"link / load [{motors.per(i)}]", fontsize=8)
+        axes[1, i].set_ylabel(f"{point} / load [µm/{motors.efforts[i].replace('N m', '(N m)')}]", fontsize=8)
+        axes[1, i].set_xlabel("frequency [Hz]")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"Compliance: load on each motor's link side ({where})", fontsize=10)
     _save(fig, path)
 
 
@@ -518,10 +792,14 @@ TRACKING_BAND_HZ = 50.0  # tracking.png's upper frequency
 
 
 def tracking_figure(
-    tracking: dict[str, dict[str, dict[str, np.ndarray]]], freqs_hz: np.ndarray, path: Path
+    tracking: dict[str, dict[str, dict[str, np.ndarray]]],
+    freqs_hz: np.ndarray,
+    path: Path,
+    motors: Motors | None = None,
 ) -> None:
-    """tracking.png: the link-side tracking error per unit reference on motor 1, every variant,
-    with the compliance feedforward (solid) and without it (dashed)."""
+    """tracking.png: the link-side tracking error per unit reference on one motor (``motors.shown``,
+    motor 1 by default), every variant, with the compliance feedforward (solid) and without it
+    (dashed), and the wafer's (the tool's) error."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -530,18 +808,23 @@ def tracking_figure(
     fig, (link, wafer) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
     band = freqs_hz <= TRACKING_BAND_HZ  # a reference's band: beyond it C θ̈r amplifies as ω²
     freqs_hz = freqs_hz[band]
-    tracking = {name: {k: {"link": v["link"][band], "wafer": v["wafer"][band]} for k, v in cases.items()}
+    first = next(iter(tracking.values()))["with"]
+    point = "wafer" if "wafer" in first else "tool"
+    motors = Motors.default(first["link"].shape[1]) if motors is None else motors
+    k, unit = motors.shown, motors.units[motors.shown]
+    tracking = {name: {c: {"link": v["link"][band], point: v[point][band]} for c, v in cases.items()}
                 for name, cases in tracking.items()}  # fmt: skip
     for name, cases in tracking.items():
-        line = link.loglog(freqs_hz, np.abs(cases["with"]["link"][:, 0, 0]), label=name)[0]
-        link.loglog(freqs_hz, np.abs(cases["without"]["link"][:, 0, 0]), color=line.get_color(), ls="--")
-        wafer.loglog(freqs_hz, 1e3 * cases["with"]["wafer"][:, 0], color=line.get_color())
-        wafer.loglog(freqs_hz, 1e3 * cases["without"]["wafer"][:, 0], color=line.get_color(), ls="--")
-    link.set_ylabel("link error / reference [rad/rad]")
-    wafer.set_ylabel("wafer error / reference [mm/rad]")
+        line = link.loglog(freqs_hz, _positive(np.abs(cases["with"]["link"][:, k, k])), label=name)[0]
+        colour = line.get_color()
+        link.loglog(freqs_hz, _positive(np.abs(cases["without"]["link"][:, k, k])), color=colour, ls="--")
+        wafer.loglog(freqs_hz, _positive(1e3 * cases["with"][point][:, k]), color=colour)
+        wafer.loglog(freqs_hz, _positive(1e3 * cases["without"][point][:, k]), color=colour, ls="--")
+    link.set_ylabel(f"link error / reference [{unit}/{unit}]")
+    wafer.set_ylabel(f"{point} error / reference [mm/{unit}]")
     wafer.set_xlabel("frequency [Hz]")
-    link.set_title("Tracking: sinusoidal reference on motor 1 (solid: with the scenario's compliance "
-                   "feedforward, dashed: without)", fontsize=9)  # fmt: skip
+    link.set_title(f"Tracking: sinusoidal reference on {motors.label(k)} (solid: with the scenario's "
+                   "compliance feedforward, dashed: without)", fontsize=9)  # fmt: skip
     link.legend(fontsize=8)
     _save(fig, path)
 
@@ -552,13 +835,21 @@ def _diagonal_magnitude(h: np.ndarray) -> list[list[float]]:
 
 
 def _loop(
-    phi: np.ndarray, gamma: np.ndarray, servo: Any, theta0: np.ndarray, n: int, delay: int
+    phi: np.ndarray,
+    gamma: np.ndarray,
+    servo: Any,
+    theta0: np.ndarray,
+    n: int,
+    delay: int,
+    stiffness: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The servo's linear discrete law around the plant (Φ, Γ, rotor angles first), cut at the
     torque commands: X⁺ = A X + B w with w the torque entering the delay line (the plant without
     delay), and the controller's commands τ = C X. The closed loop is A + B C. An acceleration u
     added to v adds (B M̂ + E_v) u to X⁺, with E_v the rows of v_prev: returned as the fourth
-    matrix (a motor-angle reference θr without feedforward is u = Kp θr)."""
+    matrix (a motor-angle reference θr without feedforward is u = Kp θr). ``theta0`` is the
+    encoder's reading at rest; ``stiffness`` (n, n), the computed torque's ∂τ/∂θ there (gravity:
+    :func:`_controller_stiffness`), adds its term of the encoder angle to τ."""
     est, motion = servo.estimator, servo.motion
     select = FEEDBACK_VARIANTS.index(est.feedback)
     blocks = [_channel(est.discrete, i) for i in range(n)]
@@ -612,6 +903,8 @@ def _loop(
     kp, kd = np.broadcast_to(motion.gains.kp, (n,)), np.broadcast_to(motion.gains.kd, (n,))
     l_v = -kp[:, None] * l_theta - kd[:, None] * l_s - l_d
     l_tau = motion.dynamics.mass_matrix(theta0) @ l_v
+    if stiffness is not None and np.any(stiffness):  # the model's gravity (none: the same loop)
+        l_tau = l_tau + stiffness @ l_theta
     b = np.zeros((total, n))
     if delay:
         line = sl[4]
@@ -632,9 +925,10 @@ def _loop(
 
 def pole_summary(poles: np.ndarray, dt: float, worst: int = 3) -> dict[str, Any]:
     """Spectral radius, stability and the least-damped poles (Hz, damping ratio)."""
-    s = np.log(poles.astype(complex)) / dt
-    freq = np.abs(s.imag) / (2 * np.pi)
-    zeta = -s.real / np.maximum(np.abs(s), 1e-300)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a pole at z = 0 (a delay): no frequency
+        s = np.log(poles.astype(complex)) / dt
+        freq = np.abs(s.imag) / (2 * np.pi)
+        zeta = -s.real / np.maximum(np.abs(s), 1e-300)
     oscillatory = np.nonzero(freq > 0.1)[0]
     order = oscillatory[np.argsort(zeta[oscillatory])]
     seen: list[tuple[float, float]] = []
@@ -648,23 +942,26 @@ def pole_summary(poles: np.ndarray, dt: float, worst: int = 3) -> dict[str, Any]
             "least_damped": [{"frequency_hz": f, "damping": z} for f, z in seen]}  # fmt: skip
 
 
-def _bode_figure(resp: dict[str, Any], path: Path) -> None:
+def _bode_figure(resp: dict[str, Any], path: Path, motors: Motors | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     f = resp["frequency_hz"]
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    n = len(resp["model_ratio"])
+    motors = Motors.default(n) if motors is None else motors
+    fig, axes = plt.subplots(2, n, figsize=(max(10.0, 3.6 * n), 6), sharex=True, squeeze=False)
     styles = {"raw": ("0.6", "-"), "filtered": ("tab:blue", "--"), "observed": ("tab:green", ":"),
               "synthetic": ("tab:red", "-"), "notch": ("tab:purple", "-.")}  # fmt: skip
-    for motor in range(2):
+    for motor in range(n):
         for name, h in resp["model_error"].items():
             colour, ls = styles[name]
             axes[0, motor].semilogx(f, 20 * np.log10(np.abs(h[motor])), color=colour, ls=ls, label=name)
             axes[1, motor].semilogx(f, np.degrees(np.unwrap(np.angle(h[motor]))), color=colour, ls=ls)
-        axes[0, motor].set_title(f"motor {motor + 1}: estimate / true velocity (model ratio "
-                                 f"{resp['model_ratio'][motor]:.3f})")  # fmt: skip
+        axes[0, motor].set_title(f"{motors.label(motor)}: estimate / true velocity (model ratio "
+                                 f"{resp['model_ratio'][motor]:.3f})",
+                                 fontsize=10 if n <= 2 else 8)  # fmt: skip
         axes[0, motor].set_ylim(-20, 10)
         axes[1, motor].set_ylim(-120, 60)
         axes[1, motor].set_xlabel("frequency [Hz]")
@@ -724,24 +1021,40 @@ def _radial_unit(direction: float) -> np.ndarray:
 
 
 def loop_analysis(
-    scenario: dict[str, Any], folder: Path, *, radius: float = MID_STROKE_RADIUS, direction: float = 0.0
+    scenario: dict[str, Any],
+    folder: Path,
+    *,
+    radius: float | None = None,
+    direction: float | None = None,
+    theta: Any = None,
+    points: int = 1200,
+    refine: int = 401,
 ) -> dict[str, Any]:
-    """The servo engineer's view of every feedback variant at rest at (``radius`` m, ``direction``
-    rad): poles, margins (loop broken at each motor's torque, the other closed), S and T peaks,
-    compliance, and the load-step and reference-step responses of the linearized loop.
+    """The servo engineer's view of every feedback variant at rest at the :func:`operating_point`
+    (the radial arm at ``radius`` m along ``direction`` rad, mid-stroke by default; else ``theta``
+    or the neutral configuration): poles, margins (loop broken at each motor's torque, the others
+    closed), S and T peaks, compliance, and the load-step and reference-step responses of the
+    linearized loop, on ``points`` frequencies (the peaks of S and T refined on ``refine`` more).
 
     Writes poles.png, loop.png, sensitivity.png, compliance.png, steps.png and tracking.png into
     ``folder`` and
     returns the parts of analysis.json: ``loop``, ``margins``, ``sensitivity``, ``compliance``,
-    ``load_step`` and ``reference_step`` (units in the keys; per variant, lists per motor).
+    ``load_step``, ``reference_step`` and ``tracking`` (units in the keys; per variant, lists per
+    motor; a prismatic motor's in m and N where the keys say rad and N m). The wafer's figures are
+    the radial arm's; on another robot the tool frame's position takes their place (``tool_*``) and
+    the radial step is null, as ``notes`` says.
     """
     dt = 1.0 / scenario["controller"]["rate_hz"]
-    freqs = _loop_frequencies(scenario)
+    freqs = _loop_frequencies(scenario, points)
+    where = _where(radius, direction, theta)
+    model = build_robot(scenario, controller=False)
+    motors = Motors.of(model)
+    point = operating_point(model, **where)
     poles, loops, responses, stiffness, compliances, loads, references = {}, {}, {}, {}, {}, {}, {}
     radial_steps, load_curves, tracking, tracking_summary = {}, {}, {}, {}
+    p = "wafer" if model.is_radial_arm else "tool"
     for fb in FEEDBACK_VARIANTS:
-        system = linear_system(sc.resolve(scenario, {"controller.feedback": fb}), radius=radius,
-                               direction=direction)  # fmt: skip
+        system = linear_system(sc.resolve(scenario, {"controller.feedback": fb}), **where)
         comp = compliance(system, freqs)
         compliances[fb] = comp
         diag = np.abs(np.diagonal(comp["link"], axis1=1, axis2=2))  # (F, n): load i -> link angle i
@@ -749,82 +1062,128 @@ def loop_analysis(
             "low_frequency_rad_per_nm": diag[0].tolist(),  # at the lowest frequency analysed
             "peak_rad_per_nm": diag.max(axis=0).tolist(),
             "peak_hz": freqs[diag.argmax(axis=0)].tolist(),
-            "wafer_peak_m_per_nm": comp["wafer"].max(axis=0).tolist(),
-            "wafer_peak_hz": freqs[comp["wafer"].argmax(axis=0)].tolist(),
+            f"{p}_peak_m_per_nm": comp[p].max(axis=0).tolist(),
+            f"{p}_peak_hz": freqs[comp[p].argmax(axis=0)].tolist(),
         }
-        step = load_step(system)
+        step = load_step(system, motor=motors.shown)
         load_curves[fb] = step
-        loads[fb] = {
-            k: step[k] for k in ("unstable", "peak_wafer_m_per_nm", "peak_time_ms", "settling_time_ms")
+        loads[fb] = {"motor": motors.shown + 1} | {
+            k: step[k] for k in ("unstable", f"peak_{p}_m_per_nm", "peak_time_ms", "settling_time_ms")
         }
-        radial = radial_step(system, _radial_unit(direction))
-        radial_steps[fb] = radial
+        unstable = _unstable(system)  # the responses are NaN: null in analysis.json
         per_motor = [reference_step(system, np.eye(len(system.link))[m]) for m in range(len(system.link))]
+        if model.is_radial_arm:
+            radial = radial_step(system, _radial_unit(point.direction))
+            radial_figures = step_figures(radial["radial"], radial["t"])  # the wafer's radius, per metre
+        else:
+            radial, radial_figures = None, None
+        radial_steps[fb] = {"radial": radial, "motor": per_motor}
         references[fb] = {
-            "unstable": radial["unstable"],
-            "radial": step_figures(radial["radial"], radial["t"]),  # the wafer along the radius, per metre
+            "unstable": unstable,
+            "radial": radial_figures,
             "motor": [step_figures(r["link"][:, m], r["t"]) for m, r in enumerate(per_motor)],  # link angle m
         }
         poles[fb] = scipy.linalg.eigvals(system.closed)
-        responses[fb], loops[fb] = loop_margins_of(system, freqs)
+        responses[fb], loops[fb] = loop_margins_of(system, freqs, refine)
         n = len(system.link)
         tracking[fb] = {"with": tracking_response(system, freqs),
                         "without": tracking_response(system, freqs, compliance=np.zeros((n, n)))}  # fmt: skip
         at, off = (tracking_response(system, np.array(TRACKING_HZ), compliance=c)
                    for c in (None, np.zeros((n, n))))  # fmt: skip
-        unstable = _unstable(system)  # the responses are NaN: null in analysis.json
         tracking_summary[fb] = {
             "frequency_hz": list(TRACKING_HZ),
             "unstable": unstable,
             "link_rad_per_rad": None if unstable else _diagonal_magnitude(at["link"]),
             "link_without_feedforward_rad_per_rad": None if unstable else _diagonal_magnitude(off["link"]),
-            "wafer_m_per_rad": None if unstable else at["wafer"].tolist(),
+            f"{p}_m_per_rad": None if unstable else at[p].tolist(),
         }
     _pole_figure(poles, folder / "poles.png")
-    loop_figures(responses, freqs, folder, loops)
-    compliance_figure(compliances, freqs, folder / "compliance.png")
-    step_figure(radial_steps, load_curves, folder / "steps.png")
-    tracking_figure(tracking, freqs, folder / "tracking.png")
+    loop_figures(responses, freqs, folder, loops, motors)
+    short = point.description.removeprefix("at rest ")
+    mid = point.source == "radius" and point.radius == MID_STROKE_RADIUS
+    where_text = "closed loop, " + ("mid-stroke" if mid else short if len(short) < 60 else "at rest")
+    compliance_figure(compliances, freqs, folder / "compliance.png", motors, where_text)
+    step_figure(radial_steps, load_curves, folder / "steps.png", motors)
+    tracking_figure(tracking, freqs, folder / "tracking.png", motors)
+    notes = []
+    if not model.is_radial_arm:
+        notes.append("no radial kinematics (not the belt-driven wafer arm): the wafer's radial reference "
+                     "step is left out (reference_step.<variant>.radial is null); compliance, load_step and "
+                     "tracking give the tool frame's (x, y, z) position instead of the wafer's (tool_*, "
+                     f"frame {model.spec.tool_frame!r})")  # fmt: skip
+    if any(u == "m" for u in motors.units):
+        notes.append("prismatic motors: their positions are in m and their forces in N where the keys say "
+                     "rad and N m (per motor; see motors.units and motors.efforts)")  # fmt: skip
     return {
         "loop": {fb: pole_summary(z, dt) for fb, z in poles.items()},
         "margins": {
             fb: {k: m[k] for k in MARGIN_KEYS} for fb, m in loops.items()
-        },  # per variant, [motor 1, motor 2]: dB, dB, deg, ms, Hz, Hz, Hz, min |1 + L|; broken at the torque
+        },  # per variant, per motor: dB, dB, deg, ms, Hz, Hz, Hz, min |1 + L|; broken at the torque
         "sensitivity": {
             fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
                  "complementary_peak_db": m["complementary_peak_db"]}
             for fb, m in loops.items()
         },
         "compliance": stiffness,  # load torque on the link side of motor i -> its link angle / the wafer
-        "load_step": loads,  # 1 N m on motor 1's link side: wafer deviation (m/(N m)), times (ms)
+        "load_step": loads,  # 1 N m on a motor's link side (motor 1; the arm's first motor on the radial
+        # arm): the wafer's (tool's) deviation (m/(N m)), times (ms)
         "reference_step": references,  # overshoot (%), 10-90 % rise and 2 % settling times (ms)
         # sinusoidal reference, full feedforward (compliance as the scenario has it, and without):
         # |link error| per unit reference, per frequency then motor; the wafer's, m/rad
         "tracking": tracking_summary,
+        "notes": notes,
     }  # fmt: skip
 
 
-def step_figure(radial: dict[str, dict[str, Any]], load: dict[str, dict[str, Any]], path: Path) -> None:
-    """steps.png: the wafer's answer to a radial reference step and to a load step, every stable variant."""
+def step_figure(
+    radial: dict[str, dict[str, Any]],
+    load: dict[str, dict[str, Any]],
+    path: Path,
+    motors: Motors | None = None,
+) -> None:
+    """steps.png: every stable variant's answer to a reference step (the wafer's radial step on the
+    radial arm, from :func:`radial_step`; else the step of one motor's reference, ``motors.shown``,
+    its link position) and to a load step on that motor (the wafer's, or the tool's, deviation).
+
+    ``radial`` per variant: :func:`radial_step`'s result, or {"radial": that or None, "motor": the
+    :func:`reference_step` of each motor}."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (ref, dist) = plt.subplots(2, 1, figsize=(8, 6.5))
+    first = next(iter(load.values()))
+    point = "wafer" if "wafer" in first else "tool"
+    motors = Motors.default(first["link"].shape[1]) if motors is None else motors
+    k = motors.shown
     for name in radial:
-        if radial[name]["unstable"]:
+        entry = radial[name]
+        radial_ = entry.get("radial") if "motor" in entry else entry
+        if (radial_ if radial_ is not None else entry["motor"][k])["unstable"]:
             ref.plot([], [], label=f"{name} (linearly unstable)")
             dist.plot([], [])
             continue
-        line = ref.plot(1e3 * radial[name]["t"], radial[name]["radial"], label=name)[0]
-        dist.plot(1e3 * load[name]["t"], 1e6 * load[name]["wafer"], color=line.get_color())
+        if radial_ is not None:
+            line = ref.plot(1e3 * radial_["t"], radial_["radial"], label=name)[0]
+        else:
+            own = entry["motor"][k]
+            line = ref.plot(1e3 * own["t"], own["link"][:, k], label=name)[0]
+        dist.plot(1e3 * load[name]["t"], 1e6 * load[name][point], color=line.get_color())
     ref.axhspan(0.98, 1.02, color="0.85", zorder=0)
-    ref.set_ylabel("wafer radius / step")
-    ref.set_title("Radial reference step, no feedforward (linearized; grey: ±2 %)")
+    if point == "wafer":
+        ref.set_ylabel("wafer radius / step")
+        ref.set_title("Radial reference step, no feedforward (linearized; grey: ±2 %)")
+    else:
+        unit = motors.units[k]
+        ref.set_ylabel(f"link position / step [{unit}/{unit}]")
+        ref.set_title(
+            f"Reference step on {motors.label(k)}, no feedforward (linearized; grey: ±2 %)", fontsize=10
+        )
     ref.legend(fontsize=8)
-    dist.set_ylabel("wafer deviation [µm/(N m)]")
-    dist.set_title("1 N m load-torque step on motor 1's link side")
+    effort = motors.efforts[k]
+    dist.set_ylabel(f"{point} deviation [µm/{effort.replace('N m', '(N m)')}]")
+    dist.set_title(f"1 {effort} load step on {motors.label(k)}'s link side", fontsize=10)
     for ax in (ref, dist):
         ax.set_xlabel("time [ms]")
     _save(fig, path)
@@ -832,15 +1191,14 @@ def step_figure(radial: dict[str, dict[str, Any]], load: dict[str, dict[str, Any
 
 def _feasible(
     scenario: dict[str, Any],
-    radius: float,
-    direction: float,
+    where: dict[str, Any],
     freqs_hz: np.ndarray,
     criteria: dict[str, float],
 ) -> dict[str, Any]:
     """Stability, the smallest phase margin and the largest Ms over the motors, and which criterion
     fails first (``failed``: None, "unstable", "phase margin", "Ms"), where (``at_hz``: the unstable
-    pole's frequency, the gain crossover or the Ms peak) and at which ``motor`` (0, 1)."""
-    loop = linear_system(scenario, radius=radius, direction=direction)
+    pole's frequency, the gain crossover or the Ms peak) and at which ``motor`` (0-based)."""
+    loop = linear_system(scenario, **where)
     poles = scipy.linalg.eigvals(loop.closed)
     if np.abs(poles).max() > 1.0:
         worst = poles[int(np.argmax(np.abs(poles)))]
@@ -922,8 +1280,9 @@ def _label(key: str, variant: str) -> str:
 def tuning_guidance(
     scenario: dict[str, Any],
     *,
-    radius: float = MID_STROKE_RADIUS,
-    direction: float = 0.0,
+    radius: float | None = None,
+    direction: float | None = None,
+    theta: Any = None,
     phase_margin_deg: float = 30.0,
     sensitivity_peak_db: float = 6.0,
     points: int = 17,
@@ -933,8 +1292,8 @@ def tuning_guidance(
     Each of :data:`TUNING_KEYS` that acts on the scenario's feedback variant (changing it changes
     the loop transfer at the torque input) is scanned over ``points`` log-spaced values from its
     value / 8 to × 8, within the key's allowed range; the feasible interval around the current value
-    (stable, phase margin ≥ ``phase_margin_deg`` degrees and Ms ≤ ``sensitivity_peak_db`` dB at both
-    motors) is refined by bisection to under 1 %. Beyond each bound the failing criterion is named
+    (stable, phase margin ≥ ``phase_margin_deg`` degrees and Ms ≤ ``sensitivity_peak_db`` dB at every
+    motor) is refined by bisection to under 1 %. Beyond each bound the failing criterion is named
     with where it fails (frequency, motor), and the bound is given as a ratio to the other bandwidths
     in play (context, not a rule: move another bandwidth and the bound moves).
 
@@ -943,16 +1302,17 @@ def tuning_guidance(
     beyond the scan; or, if the current value fails, ``feasible_ranges``) and ``statements``.
     """
     criteria = {"phase_margin_deg": phase_margin_deg, "sensitivity_peak_db": sensitivity_peak_db}
+    where = _where(radius, direction, theta)
     freqs = _loop_frequencies(scenario, points=600)
     variant = scenario["controller"]["feedback"]
 
     def check(key: str, value: float) -> dict[str, Any]:
-        return _feasible(sc.resolve(scenario, {key: value}), radius, direction, freqs, criteria)
+        return _feasible(sc.resolve(scenario, {key: value}), where, freqs, criteria)
 
     probes = np.logspace(0, np.log10(0.45 * scenario["controller"]["rate_hz"]), 12)
 
     def loop_at(changed: dict[str, Any]) -> np.ndarray:
-        loop = linear_system(changed, radius=radius, direction=direction)
+        loop = linear_system(changed, **where)
         motors = range(loop.b.shape[1])
         return np.stack([loop_response(loop.a, loop.b, loop.c, loop.dt, m, probes) for m in motors])
 
@@ -964,7 +1324,7 @@ def tuning_guidance(
 
     values = {key: float(sc.get(scenario, key)) for key in TUNING_KEYS}
     values = {k: v for k, v in values.items() if v > 0 and acts(k, v)}  # set, and used by the variant
-    current = _feasible(scenario, radius, direction, freqs, criteria)
+    current = _feasible(scenario, where, freqs, criteria)
     parameters: dict[str, Any] = {}
     for key, value in values.items():
         grid = value * np.logspace(-np.log10(SCAN_SPAN), np.log10(SCAN_SPAN), points)
@@ -1050,17 +1410,22 @@ def analyze(
     scenario: dict[str, Any],
     out: str | Path,
     *,
-    radius: float = MID_STROKE_RADIUS,
-    direction: float = 0.0,
+    radius: float | None = None,
+    direction: float | None = None,
+    theta: Any = None,
     phase_margin_deg: float = 30.0,
     sensitivity_peak_db: float = 6.0,
+    quick: bool = False,
 ) -> dict[str, Any]:
     """Write analysis.json and the figures (estimators, poles, loop, sensitivity, compliance, steps)
-    for a resolved scenario at rest with the wafer at ``radius`` (m) along ``direction`` (rad);
-    ``phase_margin_deg`` and ``sensitivity_peak_db`` are the tuning guidance's criteria. Returns the
-    summary."""
+    for a resolved scenario at rest at the :func:`operating_point`: the radial arm's wafer at
+    ``radius`` (m, default mid-stroke) along ``direction`` (rad); any robot at ``theta`` (N values,
+    rad or m), by default its neutral configuration. ``phase_margin_deg`` and
+    ``sensitivity_peak_db`` are the tuning guidance's criteria; ``quick``: the loop on 300
+    frequencies instead of 1200 (the S and T peaks refined on 41 instead of 401) and no tuning
+    guidance (``guidance`` null). Returns the summary."""
     folder = Path(out)
-    where = {"radius": radius, "direction": direction}
+    where = _where(radius, direction, theta)
     freqs = np.logspace(-0.5, np.log10(0.45 * scenario["controller"]["rate_hz"]), 300)
     resp = estimator_response(scenario, freqs, **where)
     dt = 1.0 / scenario["controller"]["rate_hz"]
@@ -1078,18 +1443,48 @@ def analyze(
         for name, h in resp["model_error"].items()
     }  # fmt: skip
     plant = build_plant(scenario)
-    theta0 = plant.model.inverse_kinematics(radius, direction)
-    guidance = tuning_guidance(scenario, **where, phase_margin_deg=phase_margin_deg,
-                               sensitivity_peak_db=sensitivity_peak_db)  # fmt: skip
-    _bode_figure(resp, folder / "estimators.png")
+    model = plant.model
+    n = model.nq
+    motors = Motors.of(model)
+    point = operating_point(model, **where)
+    theta0 = point.theta
+    lin = _linearized(scenario, where)
+    guidance = None if quick else tuning_guidance(scenario, **where, phase_margin_deg=phase_margin_deg,
+                                                  sensitivity_peak_db=sensitivity_peak_db)  # fmt: skip
+    _bode_figure(resp, folder / "estimators.png", motors)
+    points, refine = (300, 41) if quick else (1200, 401)
+    loop = loop_analysis(scenario, folder, **where, points=points, refine=refine)
+    has_gravity = bool(np.any(lin["tau0"]) or np.any(model.gravity(theta0)))
+    if quick:
+        loop["notes"].append("quick: the loop on 300 frequencies (not 1200), the S and T peaks refined on 41 "
+                             "(not 401), no tuning guidance")  # fmt: skip
+    if has_gravity:
+        loop["notes"].append(
+            "gravity: linearized at the loaded rest (springs twisted by g, the motors holding "
+            "gravity.holding_torque), with the plant's gravity stiffness and the computed torque's own "
+            "(gravity.stiffness, gravity.controller_stiffness); natural_frequencies_hz are the springs' "
+            "modes without gravity stiffness"
+        )
     summary = {
         "schema": "ddrobot.analysis/1",
-        "configuration": f"at rest at r = {radius:g} m, direction {direction:g} rad",
-        "radius_m": radius,
-        "direction_rad": direction,
+        "configuration": point.description,
+        "operating_point": {"source": point.source, "theta": theta0.tolist()},
+        "radius_m": point.radius,
+        "direction_rad": point.direction,
+        "motors": {"names": list(motors.names), "kinds": list(model.joint_kinds), "units": list(motors.units),
+                   "efforts": list(motors.efforts), "shown": motors.shown + 1,
+                   "point": "wafer" if model.is_radial_arm else "tool",
+                   "tool_frame": model.spec.tool_frame},  # fmt: skip
         "model_ratio": resp["model_ratio"].tolist(),
         "estimators_with_model_error": estimators,
-        **loop_analysis(scenario, folder, **where),
+        "gravity": {
+            "included": True,  # a robot without gravity: zeros
+            "holding_torque": lin["tau0"].tolist(),  # N m (N), the motors at rest
+            "spring_twist": (lin["theta_encoder"] - theta0).tolist(),  # rad (m): rotor − link side
+            "stiffness": (_jacobian_of(model.gravity, theta0) if has_gravity else np.zeros((n, n))).tolist(),
+            "controller_stiffness": lin["controller_stiffness"].tolist(),  # ∂(M̂ v₀ + ĝ)/∂θ at the encoder
+        },
+        **loop,
         "guidance": guidance,
         "natural_frequencies_hz": plant.natural_frequencies(theta0),
         "firmware": {
@@ -1099,17 +1494,17 @@ def analyze(
             "disturbance_observer": None
             if servo.motion.dob is None
             else servo.motion.dob.discrete.coefficients(),
-            "kp": np.broadcast_to(servo.motion.gains.kp, (2,)).tolist(),
-            "kd": np.broadcast_to(servo.motion.gains.kd, (2,)).tolist(),
+            "kp": np.broadcast_to(servo.motion.gains.kp, (n,)).tolist(),
+            "kd": np.broadcast_to(servo.motion.gains.kd, (n,)).tolist(),
         },
     }  # fmt: skip
     write_json(folder / "analysis.json", summary)
     return summary
 
 
-def write_estimator_figure(resp: dict[str, Any], path: Path) -> None:
+def write_estimator_figure(resp: dict[str, Any], path: Path, motors: Motors | None = None) -> None:
     """The Bode plot of :func:`estimator_response` (model error) as a PNG (the analyze figure)."""
-    _bode_figure(resp, path)
+    _bode_figure(resp, path, motors)
 
 
 def estimator_error_summary(resp: dict[str, Any], cutoff_hz: float) -> dict[str, Any]:

@@ -1,5 +1,13 @@
 """ddrobot: model correction control of a direct-drive wafer-handling robot (Pinocchio)."""
 
+import os
+
+# ddrobot's linear algebra is on small matrices (the analysis's loop of a 6-motor arm is about
+# 100 × 100), where OpenBLAS's threads on a busy machine cost more than they give: `ddrobot analyze
+# experiments/ur5_joint_move.toml --quick` took 27.6 s with one thread, 44.7 s with two, on 2 cores.
+# Parallelism comes from worker processes. Set before numpy loads; a value already set wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from ddrobot.errors import InputError
 from ddrobot.kinematics import RadialArm
 from ddrobot.model import COEFFICIENT_NAMES, TABLE_I_ROTOR_INERTIA, RobotModel

@@ -361,6 +361,58 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_excite(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ddrobot import scenario as sc
+    from ddrobot.excitation import design_excitation, write_excitation
+
+    scenario = sc.load(args.scenario, args.set or [])
+    for flag, value in (("--harmonics", args.harmonics), ("--periods", args.periods)):
+        if value < 1:
+            raise InputError(f"{flag}: {value} is not allowed; a whole number ≥ 1")
+    positive = (("--frequency-hz", args.frequency_hz), ("--max-velocity", args.max_velocity),
+                ("--torque-fraction", args.torque_fraction), ("--max-excursion", args.max_excursion))
+    for flag, value in positive:
+        if not value > 0:
+            raise InputError(f"{flag}: {value} is not allowed; > 0")
+    design = design_excitation(
+        scenario, harmonics=args.harmonics, frequency_hz=args.frequency_hz, periods=args.periods,
+        torque_fraction=args.torque_fraction, max_velocity=args.max_velocity,
+        max_excursion=args.max_excursion, flex_acceleration=args.flex_acceleration, maxiter=args.maxiter,
+    )  # fmt: skip
+    source = args.scenario or str(sc.PAPER_SCENARIO)
+    paths = write_excitation(design, scenario, source, Path(args.out), args.set or [])
+    print(f"excitation: {design.move.duration:g} s ({design.move.fourier_duration:g} s Fourier, "
+          f"{len(design.move.flex_motors)} multisine segments), base-regressor condition number "
+          f"{design.condition:.4g} (columns normalized; {design.condition_raw:.4g} raw), peak torque "
+          f"{', '.join(f'{v:.3g}' for v in design.peak_torque)} N m")  # fmt: skip
+    print(f"scenario  {paths['scenario']}  (ddrobot simulate {paths['scenario']} --out DIR)")
+    print(f"reference {paths['reference']}")
+    return 0
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from ddrobot.identify import identify_to_folder
+
+    options = {"cutoff_hz": args.cutoff_hz, "min_speed": args.min_speed, "ripple": not args.no_ripple}
+    if args.coulomb_smoothing is not None:
+        options["coulomb_smoothing"] = args.coulomb_smoothing
+    info = identify_to_folder(args.log, args.out, args.scenario, tuple(args.set or []), **options)
+    print(f"identified from {info['log']} ({info['torque_column']}): regressor condition number "
+          f"{info['regressor_condition_number']:.4g}")  # fmt: skip
+    for name, v in info["base_parameters"].items():
+        print(f"  {v['consistent']:>12.6g}  (LS {v['least_squares']:.6g} ± {v['std_error']:.2g})  {name}")
+    print(f"  held-out torque RMS error {', '.join(f'{v:.3g}' for v in info['holdout_rms_Nm'])} N m")
+    if info["first_mode_hz"]:
+        per_motor = ", ".join(f"{m['anti_resonance_hz']:.4g} / {m['resonance_hz']:.4g} Hz"
+                              for m in info["modes"].values())  # fmt: skip
+        print(f"  first locked-rotor mode {info['first_mode_hz']:.4g} Hz; per motor (anti-resonance / "
+              f"resonance): {per_motor}")  # fmt: skip
+    print(f"identify {args.out}/identified.urdf, identified.toml, identification.json, torque.png, frf.png")
+    return 0
+
+
 def _cmd_tune(args: argparse.Namespace) -> int:
     from ddrobot.tune import execute
 
@@ -526,6 +578,32 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--controller", action="store_true", help="also run the motion controller (τ, v, d̂)")
     replay.add_argument("--out", required=True, help="output folder: replay.parquet, replay.png, replay.json")
     replay.set_defaults(func=_cmd_replay)
+
+    excite = sub.add_parser("excite", help="an identification trajectory: Fourier series + multisines")
+    excite.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's)")
+    excite.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
+    excite.add_argument("--out", required=True, help="folder: excitation.toml, reference.csv, …")
+    excite.add_argument("--harmonics", type=int, default=5, help="harmonics per motor (default 5)")
+    excite.add_argument("--frequency-hz", type=float, default=0.2, help="fundamental, Hz (default 0.2)")
+    excite.add_argument("--periods", type=int, default=4, help="Fourier periods (default 4)")
+    excite.add_argument("--torque-fraction", type=float, default=0.5, help="of the torque limit (0.5)")
+    excite.add_argument("--max-velocity", type=float, default=2.0, help="rad/s (m/s) per joint (default 2)")
+    excite.add_argument("--max-excursion", type=float, default=0.6, help="rad (m) from neutral (default 0.6)")
+    excite.add_argument("--flex-acceleration", type=float, default=20.0,
+                        help="RMS rad/s² of each motor's multisine segment (0 = none; default 20)")
+    excite.add_argument("--maxiter", type=int, default=60, help="SLSQP iterations per start (default 60)")
+    excite.set_defaults(func=_cmd_excite)
+
+    ident = sub.add_parser("identify", help="the controller's model (rigid body, friction, modes) from a log")
+    ident.add_argument("log", help="result folder, or CSV/Parquet: t, theta_encoder.m*, tau_applied.m*")
+    ident.add_argument("--scenario", help="scenario TOML (default: the result folder's own, or the paper's)")
+    ident.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
+    ident.add_argument("--out", required=True, help="folder: identified.urdf, .toml, …")
+    ident.add_argument("--cutoff-hz", type=float, default=8.0, help="zero-phase low-pass, Hz (default 8)")
+    ident.add_argument("--min-speed", type=float, default=0.1, help="rad/s: slower samples left out (0.1)")
+    ident.add_argument("--coulomb-smoothing", type=float, help="rad/s: tanh(θ̇/this); 0 = sign (scenario's)")
+    ident.add_argument("--no-ripple", action="store_true", help="do not fit the torque ripple")
+    ident.set_defaults(func=_cmd_identify)
 
     tune = sub.add_parser("tune", help="robust tuning of every feedback variant on Dask (resumable)")
     tune.add_argument("spec", help="tune spec TOML (see experiments/robust_tuning.toml, docs/tuning.md)")

@@ -254,6 +254,10 @@ def build_robot_move(settings: Mapping[str, Any]) -> RobotMove:
     trajectory.kind=joint``); a key no kind knows is an error.
     """
     kind = settings.get("kind", "radial")
+    if kind == "fourier":  # the identification move of ddrobot excite
+        from ddrobot.excitation import fourier_move
+
+        return fourier_move(settings)
     if kind in ("joint", "cartesian"):
         from ddrobot.cartesian import CARTESIAN_KEYS, cartesian_move
 

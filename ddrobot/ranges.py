@@ -140,6 +140,7 @@ RANGES: dict[str, Range] = {
     "controller.model.payload_mass": _nonneg("kg", "0 = the controller knows of no payload"),
     "controller.model.payload_inertia": _nonneg("kg m²", "> 0 when controller.model.payload_mass > 0"),
     "controller.model.mass_scale": _pos("", "factor on the URDF's link masses and inertias"),
+    "controller.model.rotor_inertia": _nonneg("kg m²", "[] = robot.rotor_inertia"),
     "controller.pd.bandwidth_hz": _pos("Hz"),
     "controller.pd.damping": _pos("", "damping ratio"),
     "controller.dob.bandwidth_hz": _nonneg("Hz", "0 = off"),
@@ -174,7 +175,7 @@ READINGS = ("drive", "distal")
 PER_MOTOR = (
     "robot.rotor_inertia", "plant.flex.stiffness", "plant.friction.coulomb", "plant.friction.viscous",
     "plant.ripple.amplitude", "plant.disturbance.load_torque", "plant.disturbance.sine_amplitude",
-    "plant.torque_limit", "controller.feedforward.compliance_s2",
+    "plant.torque_limit", "controller.feedforward.compliance_s2", "controller.model.rotor_inertia",
 )  # fmt: skip
 # Radii are checked against the workspace of the arm (see check_workspace), not a fixed range.
 RADII = ("trajectory.r_start", "trajectory.r_end", "trajectory.radius")

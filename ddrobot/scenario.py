@@ -86,7 +86,10 @@ DEFAULTS: dict[str, Any] = {
         "rate_hz": 2000.0,
         "feedback": "model-correction",
         "delay_samples": 0,
-        "model": {"payload_mass": 0.0, "payload_inertia": 0.0, "mass_scale": 0.85},
+        # urdf: the controller's own model ("" = robot.urdf; an identified one: ddrobot identify);
+        # rotor_inertia: its rotors ([] = robot.rotor_inertia)
+        "model": {"payload_mass": 0.0, "payload_inertia": 0.0, "mass_scale": 0.85, "urdf": "",
+                  "rotor_inertia": []},
         "pd": {"bandwidth_hz": 8.0, "damping": 1.0},
         "dob": {"bandwidth_hz": 5.0},
         # delay_aligned: the observers get the v of the torque the plant receives (a drive knows its
@@ -162,7 +165,8 @@ def _check(default: Any, value: Any, key: str) -> Any:
             raise InputError(f"{key}: {value!r} is not allowed; a list of joint names")
         return list(value)
     if isinstance(default, list):
-        if isinstance(value, int | float) and not isinstance(value, bool) and default:
+        per_motor = bool(default) or key in ranges.PER_MOTOR
+        if isinstance(value, int | float) and not isinstance(value, bool) and per_motor:
             return [float(value)]  # one for every motor (sized once the robot is known)
         if not isinstance(value, list) or any(
             isinstance(v, bool) or not isinstance(v, int | float) for v in value
@@ -266,6 +270,7 @@ def resolve(
             raise InputError(f"robot.urdf: {urdf!r} is not allowed; not a usable path ({exc})") from None
     else:
         scenario["robot"]["urdf"] = str(BUNDLED_URDF)
+    _controller_urdf(scenario, layers, base_dir)
     _size_per_motor(scenario, given)
     feedback = scenario["controller"]["feedback"]
     if feedback not in FEEDBACK_VARIANTS:
@@ -274,6 +279,21 @@ def resolve(
         )
     ranges.check(scenario)
     return scenario
+
+
+def _controller_urdf(scenario: dict[str, Any], layers: list[dict[str, Any]], base_dir: Any) -> None:
+    """controller.model.urdf made absolute: a scenario file's relative to the file, an override's
+    relative to the working directory (as robot.urdf); a missing file is an InputError."""
+    urdf = scenario["controller"]["model"]["urdf"]
+    if not urdf:
+        return
+    overridden = any("urdf" in ((layer.get("controller") or {}).get("model") or {}) for layer in layers[1:])
+    p = Path(urdf).expanduser()
+    if not p.is_absolute() and base_dir is not None and not overridden:
+        p = Path(base_dir) / p
+    if not p.is_file():
+        raise InputError(f"controller.model.urdf: file {urdf!r} does not exist")
+    scenario["controller"]["model"]["urdf"] = str(p.resolve())
 
 
 def _dotted(layer: dict[str, Any], prefix: str = "") -> list[str]:
@@ -342,8 +362,8 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
         for part in rest[:-1]:
             node = node[part]
         value = node[rest[-1]]
-        if not value and key == "plant.flex.stiffness":
-            continue  # [] = from frequency_hz
+        if not value and key in ("plant.flex.stiffness", "controller.model.rotor_inertia"):
+            continue  # [] = from frequency_hz; = robot.rotor_inertia
         if value == get(DEFAULTS, key):  # the paper's value, given or not (the paper's file has it)
             given = given - {key}
         if key not in given and key in defaults:

@@ -82,10 +82,14 @@ def build_robot(
     where the flexible drive's springs are set.
     """
     robot = scenario["robot"]
+    rotors, own_urdf = robot["rotor_inertia"], ""
     if as_built:
         payload, scale = None, 1.0
     elif controller:
         cm = scenario["controller"]["model"]
+        if cm["urdf"]:  # the controller's own URDF (an identified model)
+            urdf_xml, own_urdf = None, cm["urdf"]
+        rotors = cm["rotor_inertia"] or rotors
         payload, scale = _payload(cm["payload_mass"], cm["payload_inertia"]), cm["mass_scale"]
         own = scenario["plant"]["payload"]["use_urdf"] and robot["tool_frame"] != "wafer"
         if cm["payload_mass"] == 0 and own:  # a robot without a wafer: its model keeps the URDF's tool link
@@ -95,9 +99,9 @@ def build_robot(
         payload = None if pl["use_urdf"] else _payload(pl["mass"], pl["inertia"], pl["offset"])
         scale = scenario["plant"]["mass_scale"]
     return RobotModel.from_urdf(
-        robot["urdf"],
+        own_urdf or robot["urdf"],
         payload=payload,
-        rotor_inertia=robot["rotor_inertia"],
+        rotor_inertia=rotors,
         mass_scale=scale,
         urdf_xml=urdf_xml,
         **robot_model_args(scenario),

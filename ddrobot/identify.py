@@ -96,6 +96,7 @@ class Identification:
     frf: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]
     first_mode_hz: float | None
     locked_rotor_hz: list[float]
+    dt: float = 0.0  # s, the log's sample period
 
 
 def _windows(frame: pd.DataFrame, scenario: dict[str, Any]) -> tuple[Any, Any, Any]:
@@ -327,8 +328,7 @@ def identify(
         modes,
         frf,
         first,
-        locked,
-    )
+        locked, dt=dt)
 
 
 def _ripple_wavenumbers(scenario: dict[str, Any], robot: Any) -> np.ndarray:
@@ -644,14 +644,8 @@ def _plots(result: Identification, out: Path) -> None:
     fig, axes = plt.subplots(3, len(result.frf), figsize=(5 * len(result.frf), 7), squeeze=False)
     for col, (i, (f, g, coh)) in enumerate(sorted(result.frf.items())):
         m = result.modes[i]
-        model = two_inertia_response(
-            f,
-            m.rotor_inertia + m.load_inertia,
-            m.anti_resonance_hz,
-            m.damping,
-            m.resonance_hz,
-            1.0 / (2 * f[-1]) if False else None,
-        )
+        model = two_inertia_response(f, m.rotor_inertia + m.load_inertia, m.anti_resonance_hz, m.damping,
+                                     m.resonance_hz, result.dt or None)  # fmt: skip
         axes[0, col].loglog(f, np.abs(g), ".", ms=3, label="measured")
         axes[0, col].loglog(
             f, np.abs(model), label=f"two-inertia: {m.anti_resonance_hz:.1f} / {m.resonance_hz:.0f} Hz"

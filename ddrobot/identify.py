@@ -145,7 +145,9 @@ def identify(
         Hz, the zero-phase Butterworth low-pass on the encoder angles and torques (below the first
         mode, above the excitation's band).
     min_speed : float
-        rad/s (m/s): samples of a motor slower than this are left out (Coulomb friction's sign).
+        rad/s (m/s on a prismatic axis): samples of a motor slower than this are left out (Coulomb
+        friction's sign); per motor at most a tenth of its peak speed in the fit window (a Z lift's
+        0.5 m/s travel is not held to a rotary axis' 0.1 rad/s).
     regularization : float
         Weight of the pull towards the URDF's nominal parameters in the consistent estimate,
         relative to the data's; it settles the directions the torques do not see.
@@ -235,7 +237,10 @@ def identify(
 
     y = regressor(fit)  # (N, n, p)
     b = tau_f[fit]
-    keep = np.abs(dth[fit]) >= min_speed  # Coulomb's sign is known away from zero speed
+    # Coulomb's sign is known away from zero speed; the threshold in each axis' own units
+    peak = np.abs(dth[fit]).max(axis=0)
+    min_speed = np.minimum(min_speed, 0.1 * peak)
+    keep = np.abs(dth[fit]) >= min_speed
     base = base_parameters(reg)
     columns = np.concatenate([base.independent, reg.size + np.arange(n_extra)])
     yb = y[:, :, columns]
@@ -372,10 +377,12 @@ def _consistent(
     norm = max(float(np.linalg.norm(r @ u_ls)), 1e-300)  # ‖A p − b‖² = ‖R (u − u_ls)‖² + const
     p = cp.Variable(a_mat.shape[1])  # the regressor's parameters, then unconstrained extra columns
     prior = np.concatenate([prior, np.zeros(n_extra)])
-    prior_scale = np.maximum(np.abs(prior), 1e-2)
+    # the pull acts on the regressor's parameters only: the extra columns (the ripple, N m or N) are
+    # seen by the data (the excitation check) and have no URDF value to be pulled to
+    weight = np.concatenate([1.0 / np.maximum(np.abs(prior[: reg.size]), 1e-2), np.zeros(n_extra)])
     u = cp.multiply(scale, k_mat @ p)
     objective = cp.sum_squares((r / norm) @ u - (r / norm) @ u_ls) + regularization * cp.sum_squares(
-        cp.multiply(1.0 / prior_scale, p - prior)
+        cp.multiply(weight, p - prior)
     )
     cons = []
     for k in range(len(reg.bodies)):

@@ -356,8 +356,8 @@ def design_excitation(
     def cost(x: np.ndarray) -> float:
         yb = regressor(x)[:, base.independent]
         yb = yb / np.maximum(np.linalg.norm(yb, axis=0), 1e-300)
-        sv = np.linalg.svd(yb, compute_uv=False)
-        return float(np.log(sv[0] / max(sv[-1], 1e-300)))
+        ev = np.linalg.eigvalsh(yb.T @ yb)  # σ² of yb: the Gram matrix is small (base × base)
+        return float(0.5 * np.log(ev[-1] / max(ev[0], 1e-300)))
 
     # every constraint relative to its own bound: N m, N, rad and m weigh alike in SLSQP
     span = np.where(np.isfinite(hi_q - lo_q), hi_q - lo_q, 1.0)

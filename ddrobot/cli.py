@@ -588,7 +588,10 @@ def build_parser() -> argparse.ArgumentParser:
     excite.add_argument("--periods", type=int, default=4, help="Fourier periods (default 4)")
     excite.add_argument("--torque-fraction", type=float, default=0.5, help="of the torque limit (0.5)")
     excite.add_argument("--max-velocity", type=float, default=2.0, help="rad/s (m/s) per joint (default 2)")
-    excite.add_argument("--max-excursion", type=float, default=0.6, help="rad (m) from neutral (default 0.6)")
+    excite.add_argument(
+        "--max-excursion", type=float, default=0.6,
+        help="rad from neutral per revolute joint (default 0.6; a prismatic one uses its travel)",
+    )  # fmt: skip
     excite.add_argument("--flex-acceleration", type=float, default=20.0,
                         help="RMS rad/s² of each motor's multisine segment (0 = none; default 20)")
     excite.add_argument("--maxiter", type=int, default=60, help="SLSQP iterations per start (default 60)")
@@ -600,7 +603,10 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
     ident.add_argument("--out", required=True, help="folder: identified.urdf, .toml, …")
     ident.add_argument("--cutoff-hz", type=float, default=8.0, help="zero-phase low-pass, Hz (default 8)")
-    ident.add_argument("--min-speed", type=float, default=0.1, help="rad/s: slower samples left out (0.1)")
+    ident.add_argument(
+        "--min-speed", type=float, default=0.1,
+        help="rad/s: slower samples left out (0.1; per motor at most a tenth of its peak speed)",
+    )  # fmt: skip
     ident.add_argument("--coulomb-smoothing", type=float, help="rad/s: tanh(θ̇/this); 0 = sign (scenario's)")
     ident.add_argument("--no-ripple", action="store_true", help="do not fit the torque ripple")
     ident.set_defaults(func=_cmd_identify)

@@ -155,6 +155,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ddrobot import scenario as sc
+    from ddrobot.export import write_export
+
+    scenario = sc.load(args.scenario, list(args.set or []))
+    folder = write_export(scenario, args.out, args.precision)
+    print(f"C servo ({args.precision}) in {folder}: ddr_servo.h, ddr_servo.c, README.md")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -494,6 +504,14 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="result folder")
     simulate.add_argument("--json", action="store_true", help="print the metrics as JSON")
     simulate.set_defaults(func=_cmd_simulate)
+
+    export = sub.add_parser("export", help="the servo controller as C99 for the drive (docs/export.md)")
+    export.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's radial move)")
+    export.add_argument("--out", required=True, help="folder: ddr_servo.h, ddr_servo.c, README.md")
+    export.add_argument("--precision", choices=("double", "single"), default="double",
+                        help="ddr_real: double (the simulation's bits) or single (float)")  # fmt: skip
+    export.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario value")
+    export.set_defaults(func=_cmd_export)
 
     rep = sub.add_parser("reproduce", help="the paper's experiment: every variant, figures, claims, report")
     rep.add_argument(

@@ -376,6 +376,16 @@ def _check_sim(s: dict[str, Any]) -> None:
             f"sim.engine: 'compiled' is not allowed with sim.integrator = {sim['integrator']!r}; "
             "it runs 'rk4' (scipy's integrators run on the 'python' engine)"
         )
+    implementation = s["controller"].get("implementation", "python")
+    if implementation not in ("python", "c", "c-single"):  # ddrobot.export.IMPLEMENTATIONS
+        raise InputError(
+            f"controller.implementation: {implementation!r} is not allowed; use one of python, c, c-single"
+        )
+    if implementation != "python" and sim["engine"] == "compiled":
+        raise InputError(
+            f"controller.implementation: {implementation!r} is not allowed with sim.engine = 'compiled'; "
+            "the C servo runs on the 'python' loop (sim.engine = auto or python)"
+        )
 
 
 def scenario_robot(s: dict[str, Any]) -> Any:

@@ -85,6 +85,7 @@ DEFAULTS: dict[str, Any] = {
     "controller": {
         "rate_hz": 2000.0,
         "feedback": "model-correction",
+        "implementation": "python",  # the servo in the loop: python, or the exported C ("c", "c-single")
         "delay_samples": 0,
         # urdf: the controller's own model ("" = robot.urdf; an identified one: ddrobot identify);
         # rotor_inertia: its rotors ([] = robot.rotor_inertia)

@@ -253,6 +253,11 @@ def simulate(
     dt = 1.0 / c["rate_hz"]
     plant = build_plant(scenario, urdf_xml)
     servo = build_servo(scenario, build_robot(scenario, controller=True, urdf_xml=urdf_xml))
+    in_c = c.get("implementation", "python") != "python"
+    if in_c:  # the exported C servo, compiled, closes the loop (the readable one; docs/export.md)
+        from ddrobot.export import c_servo
+
+        servo = c_servo(servo, scenario)
     encoder = build_encoder(scenario, plant.model)
     move = build_robot_move(traj)
     n_ticks = int(round((move.duration + settle) / dt)) + 1
@@ -264,7 +269,7 @@ def simulate(
     rules = StopRules(sim["max_velocity"], sim["max_twist"], sim["stop_on_saturation"])
     loop_args = {"plant": plant, "servo": servo, "encoder": encoder, "ref": command, "dt": dt,
                  "delay": c["delay_samples"], "rules": rules, "progress": progress}  # fmt: skip
-    engine = choose_engine(sim)
+    engine = "python" if in_c else choose_engine(sim)
     if engine == "compiled":
         try:
             loop = run_compiled_loop(**loop_args, substeps=sim["substeps"])

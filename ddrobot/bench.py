@@ -297,6 +297,7 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     out: dict[str, Any] = {"environment": environment(), "components": _components(paper)}
     out["single_run"] = _single_run(paper, quick)
     out["robots"] = _robot_figures(quick)
+    out["c_servo"] = _c_servo_figures()
     if quick:
         return out
     out["scipy_run"] = _scipy_run(paper)
@@ -319,6 +320,27 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     out["reproduce"] = _reproduce_figures()
     out["sweep"]["bench_wall_s"] = figure(sweep_wall, "s")
     out["tune"] = _tune_figures(workers)
+    return out
+
+
+def _c_servo_figures() -> dict[str, Any]:
+    """The exported C servo (``ddrobot export``, -O2): median step time over 1e5 calls and the
+    state's size, against the servo period, on the paper arm and the θ-R-Z handler (each compile
+    ≈ 1 s once, then cached); a missing C compiler is reported, not raised."""
+    from ddrobot.errors import InputError
+    from ddrobot.export import step_cost
+
+    robots = {"paper_arm": sc.load(), "z_lift": sc.load(str(sc.EXPERIMENTS / "z_lift_move.toml"))}
+    out: dict[str, Any] = {}
+    for name, scenario in robots.items():
+        try:
+            cost = step_cost(scenario)
+        except InputError as exc:
+            return {"skipped": str(exc)}
+        out[name] = {"step_us": figure(cost["step_us"], "µs"),
+                     "state_bytes": figure(cost["state_bytes"], "B"),
+                     "period_us": figure(cost["period_us"], "µs"),
+                     "share_of_period": figure(cost["share_of_period"], "1")}  # fmt: skip
     return out
 
 

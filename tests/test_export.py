@@ -83,6 +83,22 @@ def test_z_lift_handler_matches_servo_controller(variant: str) -> None:
     assert np.abs(c["tau"] - ref.tau).max() <= 1e-12 * max(1.0, np.abs(ref.tau).max())
 
 
+def test_any_urdf_of_the_compiled_engine() -> None:
+    """UR5 (6 revolute joints, example-robot-data): torques, and the header's state size."""
+    import re
+
+    scenario = sc.resolve(sc.load(str(ROOT / "experiments" / "ur5_joint_move.toml")), SHORT)
+    servo = build_servo(scenario, build_robot(scenario, controller=True))
+    exported = generate(scenario, servo=servo)
+    cs = CServo(servo, exported)
+    log = _log(scenario)
+    series = [log[k] for k in ("theta_encoder", "theta_ref_rotor", "dtheta_ref", "ddtheta_ref")]
+    ref = servo.run(*series)
+    assert np.abs(cs.run(*series)["tau"] - ref.tau).max() <= 1e-12 * max(1.0, np.abs(ref.tau).max())
+    size = int(re.search(r"\((\d+) bytes", exported.files["ddr_servo.h"]).group(1))
+    assert size == cs.state_bytes() == cs.ffi.sizeof("ddr_servo_state")
+
+
 def test_bits_of_the_compiled_kernel(paper_log: dict[str, np.ndarray]) -> None:
     """The C code is the numba servo_step, operation for operation: the same bits."""
     from ddrobot import kernels

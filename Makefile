@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
-	$(BIN)/python -c "from ddrobot.fast_loop import compile_kernels; compile_kernels()"
+	$(BIN)/python -c "from ddrobot.simulation import compile_kernels; compile_kernels()"
 	touch $(STAMP)
 
 run: $(STAMP)

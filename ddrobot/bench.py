@@ -246,7 +246,7 @@ _CHILD_RUN = """
 import json, resource, time
 t0 = time.perf_counter()
 from ddrobot import scenario as sc
-from ddrobot.fast_loop import compile_kernels
+from ddrobot.simulation import compile_kernels
 ready = compile_kernels()
 from ddrobot.simulation import simulate
 simulate(sc.load())
@@ -334,7 +334,7 @@ def _c_servo_figures() -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, scenario in robots.items():
         try:
-            cost = step_cost(scenario)
+            cost = step_cost(scenario, build_servo(scenario, build_robot(scenario, controller=True)))
         except InputError as exc:
             return {"skipped": str(exc)}
         out[name] = {"step_us": figure(cost["step_us"], "µs"),

@@ -133,9 +133,8 @@ def _summary_lines(metrics: dict) -> str:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
     from ddrobot.atomic import check_folder, writing
-    from ddrobot.fast_loop import compile_kernels
     from ddrobot.results import write_result
-    from ddrobot.simulation import choose_engine, simulate
+    from ddrobot.simulation import choose_engine, compile_kernels, simulate
 
     overrides = list(args.set or [])
     if args.feedback is not None:
@@ -158,9 +157,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
     from ddrobot.export import write_export
+    from ddrobot.simulation import build_robot, build_servo
 
     scenario = sc.load(args.scenario, list(args.set or []))
-    folder = write_export(scenario, args.out, args.precision)
+    servo = build_servo(scenario, build_robot(scenario, controller=True))
+    folder = write_export(scenario, servo, args.out, args.precision)
     print(f"C servo ({args.precision}) in {folder}: ddr_servo.h, ddr_servo.c, README.md")
     return 0
 

@@ -299,20 +299,18 @@ def _c_array(name: str, values: list[float], lit: Any) -> str:
     return f"static const ddr_real {name}[{len(values)}] = {{{', '.join(lit(v) for v in values)}}};"
 
 
-def generate(scenario: dict[str, Any], precision: str = "double", servo: Any = None) -> ExportedServo:
-    """``ddr_servo.h``, ``ddr_servo.c`` and ``README.md`` of a resolved scenario's servo.
+def generate(scenario: dict[str, Any], precision: str, servo: Any) -> ExportedServo:
+    """``ddr_servo.h``, ``ddr_servo.c`` and ``README.md`` of a resolved scenario's servo
+    (``ddrobot.simulation.build_servo`` of it: the caller builds it, so export needs no simulation).
 
     Raises InputError for an unknown precision or a controller model the compiled kernels cannot
     evaluate (:class:`~ddrobot.fast_dynamics.UnsupportedModel`).
     """
     from ddrobot.fast_dynamics import tree_of
     from ddrobot.fast_loop import servo_kernel
-    from ddrobot.simulation import build_robot, build_servo
 
     if precision not in PRECISIONS:
         raise InputError(f"--precision: {precision!r} is not allowed; use one of {', '.join(PRECISIONS)}")
-    if servo is None:
-        servo = build_servo(scenario, build_robot(scenario, controller=True))
     model = servo.motion.dynamics
     n = model.nq
     tree_of(model)  # checked against Pinocchio; UnsupportedModel (an InputError) names the joint
@@ -672,12 +670,15 @@ simulated plant's loop with this code (docs/export.md).
 """
 
 
-def write_export(scenario: dict[str, Any], out: str | os.PathLike[str], precision: str = "double") -> Path:
-    """Generate and write the files into ``out``, all or nothing: into a temporary folder beside
-    it, then renamed (or, into an existing folder, each file replaced atomically)."""
+def write_export(
+    scenario: dict[str, Any], servo: Any, out: str | os.PathLike[str], precision: str = "double"
+) -> Path:
+    """Generate and write the files of ``servo`` (the scenario's) into ``out``, all or nothing:
+    into a temporary folder beside it, then renamed (or, into an existing folder, each file
+    replaced atomically)."""
     from ddrobot.atomic import check_folder, writing
 
-    exported = generate(scenario, precision)  # any InputError before anything is written
+    exported = generate(scenario, precision, servo)  # any InputError before anything is written
     check_folder(out)
     target = Path(out)
     with writing(target):
@@ -875,12 +876,11 @@ def c_servo(servo: Any, scenario: dict[str, Any]) -> CServo:
     return CServo(servo, generate(scenario, precision, servo=servo))
 
 
-def step_cost(scenario: dict[str, Any], precision: str = "double", calls: int = 100_000) -> dict[str, Any]:
-    """The C step's time per tick (median over ``calls`` calls, in batches of 100, -O2) and the
-    state's size, against the scenario's servo period."""
-    from ddrobot.simulation import build_robot, build_servo
-
-    servo = build_servo(scenario, build_robot(scenario, controller=True))
+def step_cost(
+    scenario: dict[str, Any], servo: Any, precision: str = "double", calls: int = 100_000
+) -> dict[str, Any]:
+    """The C step of ``servo`` (the scenario's): its time per tick (median over ``calls`` calls,
+    in batches of 100, -O2) and the state's size, against the scenario's servo period."""
     c = CServo(servo, generate(scenario, precision, servo=servo))
     per = 100
     batches = max(1, calls // per)

@@ -29,7 +29,7 @@ from ddrobot.model import RobotModel
 from ddrobot.plant import Plant
 from ddrobot.sensors import Encoder
 
-__all__ = ["CHUNK", "LOGGED", "compile_kernels", "noise_stream", "plant_kernel", "servo_kernel"]
+__all__ = ["CHUNK", "LOGGED", "noise_stream", "plant_kernel", "servo_kernel"]
 
 LOGGED = (
     "theta_rotor", "dtheta_rotor", "theta_link", "dtheta_link", "theta_encoder",
@@ -95,44 +95,6 @@ def servo_kernel(servo: ServoController, n: int) -> ServoKernel:
         gains,
         ints,
     )
-
-
-COMPILE_NOTICE_S = 2.0  # s: a kernel load slower than this is a compile, and says so on stderr
-
-
-def compile_kernels() -> float:
-    """Compile (or load from numba's on-disk cache) the loop's kernels; returns the seconds taken.
-
-    Call once in a parent process before starting workers, so they find the cache warm. A compile
-    (an empty or stale cache) is never silent: after ``COMPILE_NOTICE_S`` one line on stderr says
-    what is happening, and a second one how long it took.
-    """
-    import sys
-    import threading
-    import time
-
-    from ddrobot import scenario as sc
-    from ddrobot.simulation import simulate
-
-    announced = threading.Event()
-
-    def notice() -> None:
-        announced.set()
-        print("ddrobot: compiling the loop's kernels, once (numba caches them; about a minute)",
-              file=sys.stderr, flush=True)  # fmt: skip
-
-    timer = threading.Timer(COMPILE_NOTICE_S, notice)
-    timer.daemon = True
-    t0 = time.perf_counter()
-    timer.start()
-    try:
-        simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0}))
-    finally:
-        timer.cancel()
-    seconds = time.perf_counter() - t0
-    if announced.is_set():
-        print(f"ddrobot: kernels compiled in {seconds:.0f} s", file=sys.stderr, flush=True)
-    return seconds
 
 
 def noise_stream(encoder: Encoder, n_ticks: int, n: int) -> np.ndarray:

@@ -44,6 +44,7 @@ __all__ = [
     "RANGES",
     "Range",
     "allowed",
+    "robot_model_args",
     "scenario_robot",
     "check",
     "check_value",
@@ -388,6 +389,17 @@ def _check_sim(s: dict[str, Any]) -> None:
         )
 
 
+def robot_model_args(scenario: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of :meth:`ddrobot.model.RobotModel.from_urdf` a scenario's robot table
+    gives (its path, drive, tool frame, locked joints)."""
+    robot = scenario["robot"]
+    return {
+        "drive": robot["drive"] or None,
+        "tool_frame": robot["tool_frame"] or None,
+        "locked_joints": tuple(robot["locked_joints"]),
+    }
+
+
 def scenario_robot(s: dict[str, Any]) -> Any:
     """The plant's robot as built (:class:`ddrobot.model.RobotModel`) of a scenario's robot table.
 
@@ -395,7 +407,6 @@ def scenario_robot(s: dict[str, Any]) -> Any:
     the mid-stroke radius (0.45 m) where the flexible modes are set.
     """
     from ddrobot.model import RobotModel
-    from ddrobot.scenario import robot_model_args
 
     urdf = s["robot"]["urdf"]
     p = Path(urdf)

@@ -43,7 +43,7 @@ def run_jobs(
     jobs: Iterable[Job], workers: int | None = None, progress: bool = True, desc: str = "runs"
 ) -> dict[str, dict[str, Any]]:
     """Run jobs on ``workers`` processes (default: all cores); metrics by job name."""
-    from ddrobot.fast_loop import compile_kernels
+    from ddrobot.simulation import compile_kernels
 
     jobs = list(jobs)
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))

@@ -327,17 +327,6 @@ def robot_defaults(model: Any) -> dict[str, Any]:
     return {"robot.rotor_inertia": rotor, "plant.torque_limit": limit, "plant.payload.use_urdf": True}
 
 
-def robot_model_args(scenario: dict[str, Any]) -> dict[str, Any]:
-    """The keyword arguments of :meth:`ddrobot.model.RobotModel.from_urdf` a scenario's robot table
-    gives (its path, drive, tool frame, locked joints)."""
-    robot = scenario["robot"]
-    return {
-        "drive": robot["drive"] or None,
-        "tool_frame": robot["tool_frame"] or None,
-        "locked_joints": tuple(robot["locked_joints"]),
-    }
-
-
 def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
     """Every per-motor key sized to the robot's motor count (module docstring)."""
     from ddrobot.model import RobotModel
@@ -348,7 +337,7 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
     if not Path(urdf).is_file():
         raise InputError(f"robot.urdf: file {urdf!r} does not exist")
     try:
-        model = RobotModel.from_urdf(urdf, **robot_model_args(scenario))
+        model = RobotModel.from_urdf(urdf, **ranges.robot_model_args(scenario))
     except InputError as exc:
         raise InputError(exc.args[0] if str(exc).startswith("robot.") else f"robot.urdf: {exc}") from None
     n = model.nq

@@ -41,7 +41,7 @@ from ddrobot.model import RobotModel
 from ddrobot.moves import build_robot_move, tool_positions
 from ddrobot.payload import Payload
 from ddrobot.plant import Friction, LoadDisturbance, Plant, PlantParams, Ripple
-from ddrobot.scenario import robot_model_args
+from ddrobot.ranges import robot_model_args
 from ddrobot.sensors import Encoder
 from ddrobot.trajectory import Reference
 
@@ -57,6 +57,7 @@ __all__ = [
     "build_robot",
     "build_servo",
     "choose_engine",
+    "compile_kernels",
     "run_compiled_loop",
     "simulate",
 ]
@@ -526,3 +527,39 @@ def _timeseries(
             columns[f"{name}.m{i + 1}"] = log[name][:, i]
     columns.update({k: v for k, v in scalars.items() if k != "t"})
     return pd.DataFrame(columns, copy=False), arrays
+
+
+COMPILE_NOTICE_S = 2.0  # s: a kernel load slower than this is a compile, and says so on stderr
+
+
+def compile_kernels() -> float:
+    """Compile (or load from numba's on-disk cache) the loop's kernels; returns the seconds taken.
+
+    Call once in a parent process before starting workers, so they find the cache warm. A compile
+    (an empty or stale cache) is never silent: after ``COMPILE_NOTICE_S`` one line on stderr says
+    what is happening, and a second one how long it took.
+    """
+    import sys
+    import threading
+
+    from ddrobot import scenario as sc
+
+    announced = threading.Event()
+
+    def notice() -> None:
+        announced.set()
+        print("ddrobot: compiling the loop's kernels, once (numba caches them; about a minute)",
+              file=sys.stderr, flush=True)  # fmt: skip
+
+    timer = threading.Timer(COMPILE_NOTICE_S, notice)
+    timer.daemon = True
+    t0 = time.perf_counter()
+    timer.start()
+    try:
+        simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0}))
+    finally:
+        timer.cancel()
+    seconds = time.perf_counter() - t0
+    if announced.is_set():
+        print(f"ddrobot: kernels compiled in {seconds:.0f} s", file=sys.stderr, flush=True)
+    return seconds

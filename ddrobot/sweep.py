@@ -56,6 +56,7 @@ from typing import TYPE_CHECKING, Any
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write, atomic_write_text, check_folder, writing
 from ddrobot.errors import ClusterLost, InputError
+from ddrobot.sweep_report import DEFAULT_METRICS
 from ddrobot.urdf_io import read_urdf_text
 
 if TYPE_CHECKING:
@@ -85,7 +86,6 @@ __all__ = [
 SPEC, RESULTS, SUMMARY = "spec.toml", "results", "summary.html"
 SPEC_KEYS = ("description", "base", "repeats", "set", "grid", "zip", "summary")
 SUMMARY_KEYS = ("metrics", "variants")
-DEFAULT_METRICS = ("tracking_error_rms.m1", "tracking_error_rms.m2", "wafer_error_peak_m")
 FINISHED = ("ok", "diverged")  # statuses a rerun skips; "failed" cases are retried
 MODAL_METRICS = ("natural_frequencies_hz",)  # lists of modes, not of motors
 ROW_KEYS = ("case_id", "status", "message", "wall_time_s")
@@ -443,7 +443,7 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
 
 
 def _warm_worker() -> None:
-    from ddrobot.fast_loop import compile_kernels
+    from ddrobot.simulation import compile_kernels
 
     compile_kernels()
 
@@ -539,7 +539,7 @@ def execute(
     if todo:
         (folder / SUMMARY).unlink(missing_ok=True)  # an interrupted rerun must not look complete
         if scheduler is None:
-            from ddrobot.fast_loop import compile_kernels
+            from ddrobot.simulation import compile_kernels
 
             compile_kernels()  # fill numba's cache once here, not in every new worker
         with dask_client(workers, scheduler) as client:

@@ -27,6 +27,8 @@ if TYPE_CHECKING:
     from ddrobot.sweep import Axis, SweepSpec
 
 VARIANT = "variant"  # the column holding each row's variant label
+# the summary's metrics when a spec names none (they then follow the robot: render_summary)
+DEFAULT_METRICS = ("tracking_error_rms.m1", "tracking_error_rms.m2", "wafer_error_peak_m")
 LOG_SPAN = 20.0  # a metric (or an axis) spanning more than this factor is drawn on a log scale
 PLATEAU_GAIN = 0.10  # a metric "stops improving" where each further step gains less than 10 %
 
@@ -188,8 +190,6 @@ def _best(ok: pd.DataFrame, sweep: SweepSpec, metrics: list[str]) -> pd.DataFram
 
 def render_summary(table: pd.DataFrame, sweep: SweepSpec) -> str:
     """The summary page of a sweep's table (:func:`ddrobot.sweep.load_results`)."""
-    from ddrobot.sweep import DEFAULT_METRICS
-
     ok = table[table["status"] == "ok"].copy()
     wanted = list(sweep.metrics)
     if sweep.metrics == DEFAULT_METRICS:  # the defaults follow the robot: every motor, wafer or tool

@@ -50,6 +50,7 @@ from ddrobot.tune_spec import (
     FEEDBACK_KEY,
     LINEAR_CONSTRAINTS,
     RUNS,
+    SCHEMA,
     Constraints,
     Objective,
     TuneSpec,
@@ -72,7 +73,6 @@ __all__ = [
     "tuned_scenario",
 ]
 
-SCHEMA = "ddrobot.tune/1"
 SPEC, JOURNAL, SUMMARY = "spec.toml", "study.journal", "summary.html"
 SHIPPED_RESULT = sc.EXPERIMENTS / "robust_tuning_result"  # experiments/robust_tuning.toml, tuned
 UNSTABLE, MARGIN_CAP = 10.0, 9.0  # normalized violations (see _limit)
@@ -531,7 +531,7 @@ def execute(
     are in the journal and the outputs are written for them (``tuning.json`` says
     ``"complete": false``, and there is no ``summary.html``) before the interrupt goes on.
     """
-    from ddrobot.fast_loop import compile_kernels
+    from ddrobot.simulation import compile_kernels
     from ddrobot.tune_report import write_outputs
 
     if workers is not None and scheduler is not None:

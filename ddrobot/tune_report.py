@@ -16,6 +16,7 @@ from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write, atomic_write_text
 from ddrobot.html_page import fmt, page, table, text
 from ddrobot.results import write_json
+from ddrobot.tune_spec import SCHEMA
 from ddrobot.urdf_io import BUNDLED_URDF
 
 if TYPE_CHECKING:
@@ -277,7 +278,6 @@ def write_outputs(
 ) -> dict[str, Any]:
     """Write history.parquet, tuning.json, best/<variant>.toml, the figures and (when ``complete``)
     summary.html last; returns the tuning.json content."""
-    from ddrobot.tune import SCHEMA
 
     history = history_table(spec, studies)
     atomic_write(folder / HISTORY, lambda p: history.to_parquet(p, index=False))

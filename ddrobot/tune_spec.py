@@ -62,6 +62,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "AGGREGATES",
+    "SCHEMA",
     "CONSTRAINT_NAMES",
     "FEEDBACK_KEY",
     "LINEAR_CONSTRAINTS",
@@ -75,6 +76,7 @@ __all__ = [
     "parse_spec",
 ]
 
+SCHEMA = "ddrobot.tune/1"  # of a tuning folder's tuning.json
 SPEC_KEYS = ("description", "tune", "set", "parameters", "cases", "objective", "constraints")
 TUNE_KEYS = ("base", "variants", "trials", "sampler", "seed")
 PARAMETER_KEYS = ("low", "high", "log", "variants")

@@ -89,7 +89,7 @@ def test_any_urdf_of_the_compiled_engine() -> None:
 
     scenario = sc.resolve(sc.load(str(ROOT / "experiments" / "ur5_joint_move.toml")), SHORT)
     servo = build_servo(scenario, build_robot(scenario, controller=True))
-    exported = generate(scenario, servo=servo)
+    exported = generate(scenario, "double", servo)
     cs = CServo(servo, exported)
     log = _log(scenario)
     series = [log[k] for k in ("theta_encoder", "theta_ref_rotor", "dtheta_ref", "ddtheta_ref")]
@@ -113,14 +113,14 @@ def test_bits_of_the_compiled_kernel(paper_log: dict[str, np.ndarray]) -> None:
     state = servo.reset(theta[0])
     est, dob = state.estimator.buffer.copy(), np.zeros((2, 3))
     _, logged, _ = kernels.servo_replay(servo_kernel(servo, 2), est, dob, np.zeros(2), theta, ref3)
-    c = CServo(servo, generate(scenario, servo=servo)).run(theta, *ref3)
+    c = CServo(servo, generate(scenario, "double", servo)).run(theta, *ref3)
     np.testing.assert_array_equal(c["tau"], logged[:, 1])
 
 
 def test_model_matches_pinocchio() -> None:
     scenario = sc.resolve(sc.load(str(Z_LIFT)))
     servo = build_servo(scenario, build_robot(scenario, controller=True))
-    cs = CServo(servo, generate(scenario, servo=servo))
+    cs = CServo(servo, generate(scenario, "double", servo))
     rng = np.random.default_rng(3)
     m, h = cs.ffi.new("ddr_real[3][3]"), cs.ffi.new("ddr_real[3]")
     for _ in range(3):

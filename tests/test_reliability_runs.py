@@ -185,11 +185,11 @@ def test_a_real_full_file_system(tmp_path: Path) -> None:
 # the refusal came before the run shows in the exit code, with no timing.
 _RUN_STARTED = 3
 _NO_RUN = f"""import sys
-import ddrobot.fast_loop, ddrobot.simulation
+import ddrobot.simulation
 def started(*args, **kwargs):
     print("the run started", file=sys.stderr)
     sys.exit({_RUN_STARTED})
-ddrobot.fast_loop.compile_kernels = ddrobot.simulation.simulate = started
+ddrobot.simulation.compile_kernels = ddrobot.simulation.simulate = started
 from ddrobot import cli
 sys.exit(cli.main(sys.argv[1:]))"""
 

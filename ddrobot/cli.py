@@ -420,6 +420,10 @@ def _cmd_identify(args: argparse.Namespace) -> int:
                               for m in info["modes"].values())  # fmt: skip
         print(f"  first locked-rotor mode {info['first_mode_hz']:.4g} Hz; per motor (anti-resonance / "
               f"resonance): {per_motor}")  # fmt: skip
+    else:  # a log of another move: no multisine segments, so no mode, and a poorly excited fit
+        print("ddrobot: note: the log is not of `ddrobot excite`'s excitation (no multisine segments): no "
+              "flexible mode identified, and the rigid body only as well as the move excites it; give "
+              "--scenario DIR/excitation.toml with a drive's log of that excitation", file=sys.stderr)
     print(f"identify {args.out}/identified.urdf, identified.toml, identification.json, torque.png, frf.png")
     return 0
 

@@ -42,8 +42,8 @@ from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
 from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
-from ddrobot.moves import LIMIT_MARGIN
 from ddrobot.plant import Friction, LoadDisturbance, Plant
+from ddrobot.references import LIMIT_MARGIN
 from ddrobot.results import write_json
 from ddrobot.simulation import build_feedforward, build_plant, build_robot, build_servo
 

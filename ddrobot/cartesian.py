@@ -36,6 +36,7 @@ from scipy.linalg.lapack import dgesv, dposv
 
 from ddrobot.errors import InputError
 from ddrobot.model import RobotModel
+from ddrobot.references import sample_times
 from ddrobot.trajectory import PROFILES, Profile, Reference, _check_distance, _number, _profile, _Table
 
 __all__ = [
@@ -147,12 +148,12 @@ class CartesianMove:
             smallest singular value is below :data:`SINGULAR_THRESHOLD`. One line, naming the
             time, s and the tool position.
         """
-        self._solved(robot, _times(t))
+        self._solved(robot, sample_times(t))
 
     def sample(self, t: np.ndarray, robot: RobotModel) -> Reference:
         """The reference at times ``t`` (s): θ (rad, m), θ̇ (rad/s, m/s), θ̈ (rad/s², m/s²) and the
         tool origin (m, forward kinematics of θ). Runs :meth:`check` first (one solve for both)."""
-        t = _times(t)
+        t = sample_times(t)
         path, index = self._solved(robot, t)
         s = self.profile.evaluate(t)
         d1, d2 = path.dtheta_ds[index], path.ddtheta_ds[index]
@@ -198,13 +199,7 @@ class CartesianMove:
         return path, inverse.ravel()[: len(t)]
 
 
-def _times(t: np.ndarray) -> np.ndarray:
-    t = np.asarray(t, dtype=float)
-    if t.ndim != 1 or not np.all(np.isfinite(t)):
-        raise InputError(
-            f"t: an array of shape {t.shape} is not allowed; give a 1-D array of finite times (s)"
-        )
-    return t
+
 
 
 def _fmt(p: np.ndarray) -> str:

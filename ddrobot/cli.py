@@ -376,7 +376,7 @@ def _cmd_excite(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ddrobot import scenario as sc
-    from ddrobot.excitation import design_excitation, write_excitation
+    from ddrobot.excite import design_excitation, write_excitation
 
     scenario = sc.load(args.scenario, args.set or [])
     for flag, value in (("--harmonics", args.harmonics), ("--periods", args.periods)):

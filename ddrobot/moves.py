@@ -21,32 +21,19 @@ from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
-import pinocchio as pin
 
 from ddrobot.errors import InputError
 from ddrobot.model import RobotModel
 from ddrobot.profiles import PROFILES, MinimumJerk, Profile, _number
+from ddrobot.references import JOINT_KEYS, LIFT_KEYS, check_limits, sample_times, tool_positions
 from ddrobot.trajectory import DWELL_KEY, TRAJECTORY_KEYS, Move, Reference, _profile, _Table, build_move
 
 __all__ = ["JOINT_KEYS", "JointMove", "RadialRobotMove", "RobotMove", "build_robot_move", "check_limits",
            "tool_positions"]  # fmt: skip
 
-LIFT_KEYS = ("z_start", "z_end")
-JOINT_KEYS = (
-    "kind",
-    "start",
-    "end",
-    "profile",
-    "duration_s",
-    "v_max",
-    "a_max",
-    "j_max",
-    "settle_s",
-    "sequence",
-)
 _JOINT_STEP_KEYS = ("end", "profile", "duration_s", "v_max", "a_max", "j_max")
 RADIAL_KINDS = ("radial", "rotational", "step", "sequence")
-LIMIT_MARGIN = 1e-9  # rad or m: a reference this close to a joint limit is on it, not past it
+
 
 
 class RobotMove(Protocol):
@@ -65,24 +52,10 @@ class RobotMove(Protocol):
         """The reference at times ``t`` (s), tool positions included."""
 
 
-def tool_positions(robot: RobotModel, theta: np.ndarray) -> np.ndarray:
-    """The tool frame's origin (N, 3), m, at motor positions ``theta`` (N, n)."""
-    pm, data = robot.pin_model, robot.pin_model.createData()
-    frame = pm.getFrameId(robot.spec.tool_frame)
-    out = np.empty((len(theta), 3))
-    for k, q in enumerate(np.asarray(theta, dtype=float) @ robot.T.T):
-        pin.framesForwardKinematics(pm, data, q)
-        out[k] = data.oMf[frame].translation
-    return out
 
 
-def _times(t: np.ndarray) -> np.ndarray:
-    t = np.asarray(t, dtype=float)
-    if t.ndim != 1 or not np.all(np.isfinite(t)):
-        raise InputError(
-            f"t: an array of shape {t.shape} is not allowed; give a 1-D array of finite times (s)"
-        )
-    return t
+
+
 
 
 # ----------------------------------------------------------------------------- the wafer arm
@@ -120,7 +93,7 @@ class RadialRobotMove:
             raise InputError("trajectory.z_start: not allowed; the robot has no Z lift (a prismatic axis)")
 
     def sample(self, t: np.ndarray, robot: RobotModel) -> Reference:
-        t = _times(t)
+        t = sample_times(t)
         self.check(robot, t)
         arm = self.move.sample(t, robot.arm)
         n = robot.nq
@@ -170,7 +143,7 @@ class JointMove:
                 )
 
     def sample(self, t: np.ndarray, robot: RobotModel) -> Reference:
-        t = _times(t)
+        t = sample_times(t)
         self.check(robot, t)
         n = len(self.start)
         theta = np.tile(np.asarray(self.start, dtype=float), (len(t), 1))
@@ -274,39 +247,3 @@ def build_robot_move(settings: Mapping[str, Any]) -> RobotMove:
     others = (set(JOINT_KEYS) | set(CARTESIAN_KEYS) | set(LIFT_KEYS)) - set(TRAJECTORY_KEYS)
     move = build_move({k: v for k, v in settings.items() if k not in others})
     return RadialRobotMove(move, lift.get("z_start"), lift.get("z_end", lift.get("z_start")))
-
-
-def check_limits(ref: Reference, robot: RobotModel) -> None:
-    """InputError unless the reference keeps every joint inside the URDF's position and velocity
-    limits and the joints' rigid-body torques along it (RNEA, N m; N on a prismatic axis) inside
-    its effort limits. (The motors' own torque limits are the plant's: a run may saturate them.)"""
-    lower, upper, velocity, effort = robot.joint_limits()
-    q, dq = ref.theta @ robot.T.T, ref.dtheta @ robot.T.T
-    names = robot.motor_names
-    for j in range(robot.nq):
-        for bad, what, bound in (
-            (q[:, j] < lower[j] - LIMIT_MARGIN, "below its lower position limit", lower[j]),
-            (q[:, j] > upper[j] + LIMIT_MARGIN, "above its upper position limit", upper[j]),
-            (np.abs(dq[:, j]) > velocity[j] * (1 + 1e-9), "faster than its velocity limit", velocity[j]),
-        ):
-            if np.any(bad):
-                k = int(np.argmax(bad))
-                value = dq[k, j] if "velocity" in what else q[k, j]
-                raise InputError(
-                    f"trajectory: joint {names[j]!r} goes {what} {bound:g} {robot.units[j]}"
-                    f"{'/s' if 'velocity' in what else ''} at t = {ref.t[k]:.4g} s ({value:.6g}); "
-                    "change the move or the URDF's <limit>"
-                )
-    stride = max(1, len(ref.t) // 400)  # a smooth move's torque peaks are well sampled at 400 points
-    pm, data = robot.pin_model, robot.pin_model.createData()
-    ddq = ref.ddtheta @ robot.T.T
-    for k in range(0, len(ref.t), stride):
-        tau = pin.rnea(pm, data, q[k], dq[k], ddq[k])  # the joints' torques (N m) and forces (N)
-        over = np.abs(tau) > effort * (1 + 1e-9)
-        if np.any(over):
-            j = int(np.argmax(over))
-            unit = "N" if robot.joint_kinds[j] == "prismatic" else "N m"
-            raise InputError(
-                f"trajectory: joint {names[j]!r} needs {tau[j]:.4g} {unit} at t = {ref.t[k]:.4g} s, above "
-                f"its effort limit {effort[j]:g} {unit}; slow the move or change the URDF's <limit>"
-            )

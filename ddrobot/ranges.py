@@ -16,7 +16,7 @@ Rules beyond the per-key ranges of :data:`RANGES`:
   where the flexible modes are set;
 * an encoder with noise has counts, a flexible drive has rotors, a payload with mass has inertia;
 * the move's reference keeps every joint inside the URDF's position, velocity and effort limits
-  (:func:`ddrobot.moves.check_limits`).
+  (:func:`ddrobot.references.check_limits`).
 """
 
 from __future__ import annotations
@@ -44,7 +44,6 @@ __all__ = [
     "RANGES",
     "Range",
     "allowed",
-    "robot_model_args",
     "scenario_robot",
     "check",
     "check_value",
@@ -333,8 +332,8 @@ def _radii(move: Any) -> list[tuple[str, float]]:
 
 
 def _check_reference(s: dict[str, Any], move: Any, robot: Any) -> None:
-    """The reference inside the URDF's joint limits (:func:`ddrobot.moves.check_limits`)."""
-    from ddrobot.moves import check_limits
+    """The reference inside the URDF's joint limits (:func:`ddrobot.references.check_limits`)."""
+    from ddrobot.references import check_limits
 
     rate = s["controller"]["rate_hz"]
     t = np.arange(int(round(move.duration * rate)) + 1) / rate
@@ -389,17 +388,6 @@ def _check_sim(s: dict[str, Any]) -> None:
         )
 
 
-def robot_model_args(scenario: dict[str, Any]) -> dict[str, Any]:
-    """The keyword arguments of :meth:`ddrobot.model.RobotModel.from_urdf` a scenario's robot table
-    gives (its path, drive, tool frame, locked joints)."""
-    robot = scenario["robot"]
-    return {
-        "drive": robot["drive"] or None,
-        "tool_frame": robot["tool_frame"] or None,
-        "locked_joints": tuple(robot["locked_joints"]),
-    }
-
-
 def scenario_robot(s: dict[str, Any]) -> Any:
     """The plant's robot as built (:class:`ddrobot.model.RobotModel`) of a scenario's robot table.
 
@@ -407,6 +395,7 @@ def scenario_robot(s: dict[str, Any]) -> Any:
     the mid-stroke radius (0.45 m) where the flexible modes are set.
     """
     from ddrobot.model import RobotModel
+    from ddrobot.robots import robot_model_args
 
     urdf = s["robot"]["urdf"]
     p = Path(urdf)

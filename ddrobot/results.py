@@ -172,7 +172,7 @@ def _recorded_robot(scenario: dict[str, Any]) -> RobotModel:
     (the result comes from another installation) is found again by its name.
     """
     from ddrobot.model import RobotModel
-    from ddrobot.ranges import robot_model_args
+    from ddrobot.robots import robot_model_args
 
     table = scenario.get("robot")
     if not isinstance(table, dict) or not isinstance(table.get("urdf"), str):

@@ -330,6 +330,7 @@ def robot_defaults(model: Any) -> dict[str, Any]:
 def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
     """Every per-motor key sized to the robot's motor count (module docstring)."""
     from ddrobot.model import RobotModel
+    from ddrobot.robots import robot_model_args
 
     urdf = scenario["robot"]["urdf"]
     if Path(urdf).is_dir():
@@ -337,7 +338,7 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
     if not Path(urdf).is_file():
         raise InputError(f"robot.urdf: file {urdf!r} does not exist")
     try:
-        model = RobotModel.from_urdf(urdf, **ranges.robot_model_args(scenario))
+        model = RobotModel.from_urdf(urdf, **robot_model_args(scenario))
     except InputError as exc:
         raise InputError(exc.args[0] if str(exc).startswith("robot.") else f"robot.urdf: {exc}") from None
     n = model.nq

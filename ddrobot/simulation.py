@@ -38,10 +38,10 @@ from ddrobot.integrate import IntegrationError, Stepper
 from ddrobot.kinematics import MID_STROKE_RADIUS, wafer_motion
 from ddrobot.metrics import ESTIMATES, compute_metrics
 from ddrobot.model import RobotModel
-from ddrobot.moves import build_robot_move, tool_positions
-from ddrobot.payload import Payload
+from ddrobot.moves import build_robot_move
 from ddrobot.plant import Friction, LoadDisturbance, Plant, PlantParams, Ripple
-from ddrobot.ranges import robot_model_args
+from ddrobot.references import tool_positions
+from ddrobot.robots import build_robot
 from ddrobot.sensors import Encoder
 from ddrobot.trajectory import Reference
 
@@ -68,45 +68,6 @@ MOTOR_SIGNALS = (
     "dtheta_link", "ddtheta_link", "theta_encoder", *(f"velocity_{e}" for e in ESTIMATES),
     "velocity_feedback", "v", "d_hat", "tau", "tau_applied", "saturated", "twist",
 )  # fmt: skip
-
-
-def _payload(mass: float, inertia: float, offset: float = 0.0) -> Payload:
-    return Payload(mass=mass, inertia=inertia if mass > 0 else 0.0, offset=offset)
-
-
-def build_robot(
-    scenario: dict[str, Any], *, controller: bool, urdf_xml: str | None = None, as_built: bool = False
-) -> RobotModel:
-    """The plant's true arm, or (``controller=True``) the controller's deliberately imperfect model.
-
-    ``as_built``: the plant's arm as the URDF describes it (its own wafer, mass_scale 1), which is
-    where the flexible drive's springs are set.
-    """
-    robot = scenario["robot"]
-    rotors, own_urdf = robot["rotor_inertia"], ""
-    if as_built:
-        payload, scale = None, 1.0
-    elif controller:
-        cm = scenario["controller"]["model"]
-        if cm["urdf"]:  # the controller's own URDF (an identified model)
-            urdf_xml, own_urdf = None, cm["urdf"]
-        rotors = cm["rotor_inertia"] or rotors
-        payload, scale = _payload(cm["payload_mass"], cm["payload_inertia"]), cm["mass_scale"]
-        own = scenario["plant"]["payload"]["use_urdf"] and robot["tool_frame"] != "wafer"
-        if cm["payload_mass"] == 0 and own:  # a robot without a wafer: its model keeps the URDF's tool link
-            payload = None
-    else:
-        pl = scenario["plant"]["payload"]
-        payload = None if pl["use_urdf"] else _payload(pl["mass"], pl["inertia"], pl["offset"])
-        scale = scenario["plant"]["mass_scale"]
-    return RobotModel.from_urdf(
-        own_urdf or robot["urdf"],
-        payload=payload,
-        rotor_inertia=rotors,
-        mass_scale=scale,
-        urdf_xml=urdf_xml,
-        **robot_model_args(scenario),
-    )
 
 
 def build_plant(scenario: dict[str, Any], urdf_xml: str | None = None) -> Plant:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ddrobot import scenario as sc
-from ddrobot.excitation import design_excitation, joint_bounds, write_excitation
+from ddrobot.excite import design_excitation, joint_bounds, write_excitation
 from ddrobot.identify import identify
 from ddrobot.regressor import MotorRegressor, base_parameters
 from ddrobot.simulation import build_robot, simulate

@@ -60,7 +60,7 @@ def design_excitation(
 
     Each motor's multisine segment gets RMS ``flex_acceleration`` (rad/s² or m/s²) or less: as much
     as keeps every motor's torque (and every joint's effort) within the same fractions at the rest
-    configuration where the segments play. The sampled move passes ``moves.check_limits``.
+    configuration where the segments play. The sampled move passes ``references.check_limits``.
     """
     import scipy.optimize
 
@@ -250,7 +250,7 @@ def _flex_amplitudes(
 
 
 def _check_sampled(move: FourierMove, robot: RobotModel, scenario: dict[str, Any]) -> None:
-    """The move at the servo rate inside the URDF's limits (``moves.check_limits``, as simulate
+    """The move at the servo rate inside the URDF's limits (``references.check_limits``, as simulate
     checks it)."""
     from ddrobot.references import check_limits
 

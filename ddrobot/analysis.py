@@ -42,6 +42,7 @@ from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
 from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
+from ddrobot.margins import frd_margins
 from ddrobot.plant import Friction, LoadDisturbance, Plant
 from ddrobot.references import LIMIT_MARGIN
 from ddrobot.results import write_json
@@ -398,9 +399,10 @@ def loop_response(
     return out
 
 
-def loop_margins(response: np.ndarray, freqs_hz: np.ndarray, dt: float) -> dict[str, float | None]:
-    """Classical margins of a sampled loop response L (python-control's ``stability_margins`` on
-    the frequency-response data, every crossing) and the peaks of S = 1/(1 + L) and T = L/(1 + L).
+def loop_margins(response: np.ndarray, freqs_hz: np.ndarray) -> dict[str, float | None]:
+    """Classical margins of a sampled loop response L (python-control's method for
+    frequency-response data, every crossing: :func:`ddrobot.margins.frd_margins`) and the peaks of
+    S = 1/(1 + L) and T = L/(1 + L).
 
     A loop conditionally stable through its flexible modes crosses −180° more than once: the gain
     margin ``gain_db`` is the smallest gain increase that reaches −1 (dB > 0, at
@@ -409,11 +411,7 @@ def loop_margins(response: np.ndarray, freqs_hz: np.ndarray, dt: float) -> dict[
     crossovers, at ``gain_crossover_hz``; the delay margin ``delay_ms`` is that phase margin over
     its frequency. Units: dB, degrees, ms, Hz. None where the response has no such crossover.
     """
-    import control
-
-    data = control.frd(response, 2 * np.pi * np.asarray(freqs_hz), dt=dt)
-    gm, pm, sm, wpc, wgc, _ = (np.atleast_1d(np.asarray(x, dtype=float))
-                               for x in control.stability_margins(data, returnall=True))  # fmt: skip
+    gm, pm, sm, wpc, wgc, _ = frd_margins(response, 2 * np.pi * np.asarray(freqs_hz, dtype=float))
 
     def hz(w: float) -> float | None:
         return float(w) / (2 * np.pi) if np.isfinite(w) and w > 0 else None
@@ -453,7 +451,7 @@ def loop_margins_of(
     responses, per_motor = [], []
     for m in range(loop.b.shape[1]):
         h = loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs_hz)
-        margins = loop_margins(h, freqs_hz, loop.dt)
+        margins = loop_margins(h, freqs_hz)
         peaks = (("sensitivity_peak", lambda x: 1 / (1 + x)), ("complementary_peak", lambda x: x / (1 + x)))
         for key, peak_of in peaks:
             k = int(np.argmax(np.abs(peak_of(h))))

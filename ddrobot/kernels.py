@@ -26,6 +26,7 @@ __all__ = [
     "PlantKernel",
     "ServoKernel",
     "Tree",
+    "frame_origins",
     "mass_and_bias",
     "nonzero_columns",
     "run_ticks",
@@ -434,6 +435,37 @@ def _mass_and_bias_at(
                 for b in range(n):
                     acc += tmap[a, r] * vec[_MQ + a, b] * tmap[b, j]
             m_out[r, j] = acc + (tmap[r, n] if r == j else 0.0)
+
+
+@nb.njit(cache=True)
+def frame_origins(tree: Tree, theta: np.ndarray, body: int, placement: np.ndarray, out: np.ndarray) -> None:
+    """out[k] = the origin (m, base frame) of a frame fixed to body ``body`` (-1: the base) at
+    ``placement[0:3]`` (m, in that body's frame), at motor positions ``theta[k]`` (rad or m).
+
+    Forward kinematics on the tree: q = T θ, each body's rotation and origin in its parent's
+    frame (as the dynamics take them), composed from the frame's body down to the base.
+    """
+    n = tree.motor.shape[0]
+    links, tmap = tree.links, tree.motor
+    frames = np.zeros((links.shape[0], _WORK_COLUMNS))
+    vec = np.zeros((1, n))
+    for k in range(theta.shape[0]):
+        for r in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += tmap[r, c] * theta[k, c]
+            vec[_Q, r] = acc
+        _kinematics(tree, vec, frames)
+        x0, x1, x2 = placement[0], placement[1], placement[2]
+        i = body
+        while i >= 0:
+            x0, x1, x2 = (
+                frames[i, 0] * x0 + frames[i, 1] * x1 + frames[i, 2] * x2 + frames[i, _ORIGIN],
+                frames[i, 3] * x0 + frames[i, 4] * x1 + frames[i, 5] * x2 + frames[i, _ORIGIN + 1],
+                frames[i, 6] * x0 + frames[i, 7] * x1 + frames[i, 8] * x2 + frames[i, _ORIGIN + 2],
+            )
+            i = links[i, 0]
+        out[k, 0], out[k, 1], out[k, 2] = x0, x1, x2
 
 
 # Plant parameters, one float array (few arrays per call: see the module docstring).

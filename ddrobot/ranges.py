@@ -21,8 +21,10 @@ Rules beyond the per-key ranges of :data:`RANGES`:
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -331,13 +333,29 @@ def _radii(move: Any) -> list[tuple[str, float]]:
     return out
 
 
+_PASSED_REFERENCES: OrderedDict[tuple[Any, ...], Any] = OrderedDict()  # key -> the robot (kept alive)
+PASSED_REFERENCES_KEPT = 256  # the last references that passed: a sweep or tuning repeats them
+
+
 def _check_reference(s: dict[str, Any], move: Any, robot: Any) -> None:
-    """The reference inside the URDF's joint limits (:func:`ddrobot.references.check_limits`)."""
+    """The reference inside the URDF's joint limits (:func:`ddrobot.references.check_limits`).
+
+    A pure check of the robot (an immutable, cached model), the trajectory table and the servo
+    rate: one that passed is remembered, so the cases of a sweep or the trials of a tuning that
+    share a move pay it once per process.
+    """
     from ddrobot.references import check_limits
 
     rate = s["controller"]["rate_hz"]
+    key = (id(robot), json.dumps(s["trajectory"], sort_keys=True, default=str), rate)
+    if _PASSED_REFERENCES.get(key) is robot:
+        _PASSED_REFERENCES.move_to_end(key)
+        return
     t = np.arange(int(round(move.duration * rate)) + 1) / rate
     check_limits(move.sample(t, robot), robot)
+    _PASSED_REFERENCES[key] = robot
+    if len(_PASSED_REFERENCES) > PASSED_REFERENCES_KEPT:
+        _PASSED_REFERENCES.popitem(last=False)
 
 
 def _check_run(s: dict[str, Any], move: Any) -> None:

@@ -11,6 +11,8 @@ import numpy as np
 import pinocchio as pin
 
 from ddrobot.errors import InputError
+from ddrobot.fast_dynamics import tree_of
+from ddrobot.kernels import frame_origins
 from ddrobot.model import RobotModel
 from ddrobot.trajectory import Reference
 
@@ -33,13 +35,15 @@ LIMIT_MARGIN = 1e-9  # rad or m: a reference this close to a joint limit is on i
 
 
 def tool_positions(robot: RobotModel, theta: np.ndarray) -> np.ndarray:
-    """The tool frame's origin (N, 3), m, at motor positions ``theta`` (N, n)."""
-    pm, data = robot.pin_model, robot.pin_model.createData()
-    frame = pm.getFrameId(robot.spec.tool_frame)
+    """The tool frame's origin (N, 3), m, at motor positions ``theta`` (N, n): forward kinematics
+    in the compiled tree (``kernels.frame_origins``; Pinocchio's ``framesForwardKinematics`` to
+    rounding, at a tenth of its cost a sample)."""
+    pm = robot.pin_model
+    frame = pm.frames[pm.getFrameId(robot.spec.tool_frame)]
+    theta = np.ascontiguousarray(theta, dtype=float).reshape(-1, robot.nq)
     out = np.empty((len(theta), 3))
-    for k, q in enumerate(np.asarray(theta, dtype=float) @ robot.T.T):
-        pin.framesForwardKinematics(pm, data, q)
-        out[k] = data.oMf[frame].translation
+    placement = np.array(frame.placement.translation, dtype=float)
+    frame_origins(tree_of(robot), theta, int(frame.parentJoint) - 1, placement, out)
     return out
 
 

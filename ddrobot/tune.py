@@ -79,7 +79,6 @@ UNSTABLE, MARGIN_CAP = 10.0, 9.0  # normalized violations (see _limit)
 PENALTY = 1e9  # the value told to Optuna for an infeasible trial: PENALTY × (1 + Σ violations)
 LOOP_FREQUENCIES = 600  # log-spaced, from LOW_HZ to NYQUIST_FRACTION × the servo rate
 LOW_HZ, NYQUIST_FRACTION = 0.1, 0.4999
-IN_FLIGHT_PER_WORKER = 2  # trials submitted per worker, so a worker never waits for the next
 SEED_STRIDE = 1000  # sampler seed = seed + SEED_STRIDE × variant index + trials already stored
 
 
@@ -196,9 +195,10 @@ def evaluate_trial(
     def done(**fields: Any) -> dict[str, Any]:
         return _outcome(records, violations, wall_time_s=time.perf_counter() - t0, **fields)
 
+    scenarios: list[dict[str, Any]] = [{} for _ in cases]  # resolved when first needed
     try:
-        scenarios = [sc.resolve(case, overrides) for case in cases]
         for i in range(len(cases)) if order is None else order:
+            scenarios[i] = sc.resolve(cases[i], overrides)
             records[i].update(linear_case(scenarios[i], stop_unstable=constraints.stable))
             failed = _linear_failure(constraints, records, violations)
             if failed:  # infeasible: the other cases are not analysed, nothing is simulated
@@ -335,21 +335,18 @@ class _Done:
 
 
 class _Inline:
-    """Runs every task at once in this process (tests, debugging): the loop's view of a cluster."""
-
-    workers = 1
+    """Runs the tasks one by one in this process as they are collected (tests, debugging): the
+    loop's view of a cluster."""
 
     def __init__(self) -> None:
-        self._queue: deque[_Done] = deque()
+        self._queue: deque[tuple[str, Callable[..., Any], tuple[Any, ...]]] = deque()
 
-    def submit(self, fn: Callable[..., Any], *args: Any, key: str) -> _Done:
-        done = _Done(key, fn, args)
-        self._queue.append(done)
-        return done
+    def submit(self, fn: Callable[..., Any], *args: Any, key: str) -> None:
+        self._queue.append((key, fn, args))
 
     def __iter__(self) -> Iterator[_Done]:
         while self._queue:
-            yield self._queue.popleft()
+            yield _Done(*self._queue.popleft())
 
 
 class _Cluster:
@@ -359,7 +356,6 @@ class _Cluster:
         from distributed import as_completed
 
         self._client, self._pending = client, as_completed()
-        self.workers = len(client.scheduler_info().get("workers", {})) or 1
 
     def submit(self, fn: Callable[..., Any], *args: Any, key: str) -> Any:
         future = self._client.submit(fn, *args, key=key, pure=False)
@@ -380,57 +376,63 @@ class _Cluster:
 def _drive(
     spec: TuneSpec, studies: dict[str, optuna.Study], runner: _Inline | _Cluster, progress: bool
 ) -> tuple[int, float]:
-    """Ask, evaluate and tell until every variant has ``spec.trials`` finished trials, about two
-    trials in flight per worker; returns (trials evaluated, wall time in s)."""
+    """Ask, evaluate and tell in rounds until every variant has ``spec.trials`` finished trials;
+    returns (trials evaluated, wall time in s).
+
+    A round asks up to ``spec.batch`` trials of every variant still open (in the spec's order),
+    evaluates them all in parallel and tells the results in trial order, each as soon as the
+    trials before it are told. The order of a trial's cases (those that failed most often first)
+    is updated between rounds, in trial order. So the same spec and seed ask the same trials and
+    find the same best on any number of workers, in this process or on a separate scheduler.
+    """
     from tqdm import tqdm
 
     cases = [c.scenario for c in spec.cases]
     urdfs = {p: read_urdf_text(p)[0] for p in {c["robot"]["urdf"] for c in cases}}
     finished = {v: _finished(s) for v, s in studies.items()}
     failures = [0] * len(cases)  # the cases that failed most often are analysed first
-    flying: dict[str, int] = dict.fromkeys(studies, 0)
-    tasks: dict[str, tuple[str, optuna.Trial]] = {}
-    capacity = IN_FLIGHT_PER_WORKER * runner.workers if isinstance(runner, _Cluster) else 1
     total = len(studies) * spec.trials
     t0, evaluated = time.perf_counter(), 0
     start = sum(min(n, spec.trials) for n in finished.values())
     bar = tqdm(total=total, initial=start, unit="trial", desc="tune", disable=not progress)
-
-    def top_up() -> None:
-        while len(tasks) < capacity:
-            open_ = [v for v in studies if finished[v] + flying[v] < spec.trials]
-            if not open_:
-                return
-            variant = min(open_, key=lambda v: finished[v] + flying[v])
-            trial = studies[variant].ask()
-            params = {p.key: p.suggest(trial) for p in spec.tuned(variant)}
-            key = f"ddrobot-tune-{variant}-{trial.number}-{os.urandom(4).hex()}"
-            tasks[key] = (variant, trial)
-            flying[variant] += 1
-            order = sorted(range(len(cases)), key=lambda i: -failures[i])
-            runner.submit(evaluate_trial, cases, {FEEDBACK_KEY: variant, **params}, urdfs, spec.objective,
-                          spec.constraints, order, key=key)  # fmt: skip
-
     with bar:
-        top_up()
-        for task in runner:
-            variant, trial = tasks.pop(task.key)
-            flying[variant] -= 1
-            if task.status == "finished":
-                result = task.result()
-            else:  # e.g. KilledWorker: the trial crashed its worker every time it ran
-                violations = dict.fromkeys(spec.constraints.names, 0.0) | {RUNS: 1.0}
-                result = _outcome([], violations, failed="simulation_failed",
-                                  message=_error_text(task.exception()), wall_time_s=0.0)  # fmt: skip
-            _tell(studies[variant], trial, result)
-            if result["failed_case"] is not None:
-                failures[result["failed_case"]] += 1
-            finished[variant] += 1
-            evaluated += 1
-            bar.set_postfix_str(variant, refresh=False)
-            bar.update(1)
-            top_up()
+        while True:
+            counts = {v: min(spec.batch, spec.trials - finished[v]) for v in studies}
+            asked = [(variant, studies[variant].ask()) for variant, n in counts.items() for _ in range(n)]
+            if not asked:
+                break
+            order = sorted(range(len(cases)), key=lambda i: -failures[i])
+            keys = []
+            for variant, trial in asked:
+                params = {p.key: p.suggest(trial) for p in spec.tuned(variant)}
+                keys.append(f"ddrobot-tune-{variant}-{trial.number}-{os.urandom(4).hex()}")
+                runner.submit(evaluate_trial, cases, {FEEDBACK_KEY: variant, **params}, urdfs, spec.objective,
+                              spec.constraints, order, key=keys[-1])  # fmt: skip
+            results: dict[str, dict[str, Any]] = {}
+            told = 0
+            for task in runner:
+                results[task.key] = _task_result(spec, task)
+                while told < len(asked) and keys[told] in results:  # tell in trial order
+                    variant, trial = asked[told]
+                    result = results[keys[told]]
+                    _tell(studies[variant], trial, result)
+                    if result["failed_case"] is not None:
+                        failures[result["failed_case"]] += 1
+                    finished[variant] += 1
+                    told += 1
+                    bar.set_postfix_str(variant, refresh=False)
+                    bar.update(1)
+            evaluated += told
     return evaluated, time.perf_counter() - t0
+
+
+def _task_result(spec: TuneSpec, task: Any) -> dict[str, Any]:
+    """A finished task's trial result; a task that crashed its worker is a failed simulation."""
+    if task.status == "finished":
+        return task.result()
+    violations = dict.fromkeys(spec.constraints.names, 0.0) | {RUNS: 1.0}  # e.g. KilledWorker
+    return _outcome([], violations, failed="simulation_failed", message=_error_text(task.exception()),
+                    wall_time_s=0.0)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -467,9 +469,10 @@ class TuneRun:
 
 
 def _identity(data: dict[str, Any]) -> dict[str, Any]:
-    """A spec's data without what a rerun may change (the number of trials)."""
+    """A spec's data without what a rerun may change (the number of trials, the batch)."""
     out = json.loads(json.dumps(data))
     out.get("tune", {}).pop("trials", None)
+    out.get("tune", {}).pop("batch", None)
     return out
 
 

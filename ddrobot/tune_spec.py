@@ -11,6 +11,8 @@ Tune spec (TOML)
                                               # [tune.base] table; default: the paper's
     variants = ["conventional", "model-correction"]   # default: all five
     trials = 100                              # finished trials per variant (--trials overrides)
+    batch = 8                                 # trials asked per variant and round, told in trial
+                                              # order (the same trials on any number of workers)
     sampler = "tpe"                           # "tpe" (default) or "cmaes" (CMA-ES; ≥ 2 parameters)
     seed = 0
     [set]                                     # optional: overrides for every case
@@ -78,10 +80,21 @@ __all__ = [
 
 SCHEMA = "ddrobot.tune/1"  # of a tuning folder's tuning.json
 SPEC_KEYS = ("description", "tune", "set", "parameters", "cases", "objective", "constraints")
-TUNE_KEYS = ("base", "variants", "trials", "sampler", "seed")
+TUNE_KEYS = ("base", "variants", "trials", "batch", "sampler", "seed")
 PARAMETER_KEYS = ("low", "high", "log", "variants")
 CASES_KEYS = ("grid", "zip", "sample")
 SAMPLE_KEYS = ("n", "seed", "ranges")
+SEED_MAX = 2**32 - 1  # numpy's and Optuna's seeds
+RANGES: dict[str, tuple[float, float, str]] = {  # field: (lowest, highest, unit) allowed
+    "tune.trials": (1, 100_000, "trials"),
+    "tune.batch": (1, 256, "trials"),
+    "tune.seed": (0, SEED_MAX, ""),
+    "cases.sample.n": (1, 10_000, "cases"),
+    "cases.sample.seed": (0, SEED_MAX, ""),
+    "constraints.phase_margin_deg": (0.0, 90.0, "degrees"),
+    "constraints.gain_margin_db": (0.0, 60.0, "dB"),
+    "constraints.sensitivity_peak_db": (0.0, 40.0, "dB"),  # sup |S| ≥ 1 (0 dB) for any stable loop
+}
 OBJECTIVE_KEYS = ("metric", "aggregate")
 SAMPLERS = ("tpe", "cmaes")
 AGGREGATES = ("worst", "mean")
@@ -187,6 +200,7 @@ class TuneSpec:
     objective: Objective
     constraints: Constraints
     trials: int = 50
+    batch: int = 8
     sampler: str = "tpe"
     seed: int = 0
     description: str = ""
@@ -223,7 +237,7 @@ class TuneSpec:
     def to_data(self) -> dict[str, Any]:
         """The spec as TOML data, base inlined: a valid spec giving the same cases and studies."""
         tune = {"base": self.base, "variants": list(self.variants), "trials": self.trials,
-                "sampler": self.sampler, "seed": self.seed}  # fmt: skip
+                "batch": self.batch, "sampler": self.sampler, "seed": self.seed}  # fmt: skip
         cases: dict[str, Any] = {k: v for k, v in (("grid", self.grid), ("zip", self.zipped)) if v}
         if self.sample is not None:
             cases["sample"] = self.sample
@@ -264,10 +278,22 @@ def _number(name: str, value: Any, allowed: str = "a number") -> float:
     return float(value)
 
 
-def _whole(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise InputError(f"tune spec {name}: {value!r} is not allowed; a whole number ≥ {low}")
+def _whole(name: str, value: Any) -> int:
+    """A whole-number field inside its range :data:`RANGES` (one line naming it otherwise)."""
+    low, high, _ = RANGES[name]
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise InputError(f"tune spec {name}: {value!r} is not allowed; a whole number from {low} to {high:,}")
     return value
+
+
+def _limit(name: str, value: Any) -> float:
+    """A constraint's bound inside its range :data:`RANGES`."""
+    low, high, unit = RANGES[name]
+    allowed = f"a number from {low:g} to {high:g} {unit}"
+    number = _number(name, value, allowed)
+    if not low <= number <= high:
+        raise InputError(f"tune spec {name}: {value!r} is not allowed; {allowed}")
+    return number
 
 
 def _flag(name: str, value: Any) -> bool:
@@ -339,8 +365,8 @@ def _parameter(key: str, table: Any, nominal: dict[str, Any], variants: tuple[st
 
 def _sample(table: dict[str, Any]) -> dict[str, Any]:
     table = _table({"sample": table}, "sample", "cases.sample", SAMPLE_KEYS)
-    n = _whole("cases.sample.n", table.get("n"), 1)
-    seed = _whole("cases.sample.seed", table.get("seed", 0), 0)
+    n = _whole("cases.sample.n", table.get("n"))
+    seed = _whole("cases.sample.seed", table.get("seed", 0))
     ranges = _table(table, "ranges", "cases.sample.ranges")
     if not ranges:
         raise InputError("tune spec cases.sample.ranges: {} is not allowed; a table of key = [low, high]")
@@ -371,11 +397,12 @@ def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> 
     tune = _table(data, "tune", "tune", TUNE_KEYS)
     base = base_scenario(tune.get("base"), Path(base_dir), "tune spec tune.base")
     variants = _variants("tune.variants", tune.get("variants", list(FEEDBACK_VARIANTS)), FEEDBACK_VARIANTS)
-    trials = _whole("tune.trials", tune.get("trials", 50), 1)
+    trials = _whole("tune.trials", tune.get("trials", 50))
+    batch = _whole("tune.batch", tune.get("batch", 8))
     sampler = tune.get("sampler", "tpe")
     if sampler not in SAMPLERS:
         raise InputError(f"tune spec tune.sampler: {sampler!r} is not allowed; one of {', '.join(SAMPLERS)}")
-    seed = _whole("tune.seed", tune.get("seed", 0), 0)
+    seed = _whole("tune.seed", tune.get("seed", 0))
     fixed = _table(data, "set", "set")
     if FEEDBACK_KEY in fixed:
         raise InputError(f"tune spec set.{FEEDBACK_KEY}: not allowed; the variants are [tune] variants")
@@ -431,12 +458,12 @@ def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> 
         if name in raw:
             flag = name in ("stable", "no_saturation")
             limits[name] = (
-                _flag(f"constraints.{name}", raw[name]) if flag else _number(f"constraints.{name}", raw[name])
+                _flag(f"constraints.{name}", raw[name]) if flag else _limit(f"constraints.{name}", raw[name])
             )
     spec = TuneSpec(
         base=base, fixed=fixed, variants=variants, parameters=parameters, grid=grid, zipped=zipped,
         sample=sample, objective=Objective(metric, aggregate), constraints=Constraints(**limits),
-        trials=trials, sampler=sampler, seed=seed, description=description,
+        trials=trials, batch=batch, sampler=sampler, seed=seed, description=description,
     )  # fmt: skip
     try:
         spec.cases  # noqa: B018 (every case resolved and checked now, before anything runs)

@@ -17,6 +17,7 @@ from ddrobot.errors import InputError
 from ddrobot.examples import EXAMPLES, example
 from ddrobot.model import RobotModel
 from ddrobot.moves import build_robot_move, check_limits
+from ddrobot.references import tool_positions
 from ddrobot.simulation import build_plant, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,6 +36,27 @@ def test_every_example_loads_with_its_tool_frame() -> None:
         model = RobotModel.from_urdf(path, tool_frame=entry.tool_frame, locked_joints=entry.locked_joints)
         assert model.pin_model.existFrame(entry.tool_frame), name
         assert not set(entry.locked_joints) & set(model.motor_names), name  # locked: no motor
+
+
+@pytest.mark.parametrize("name", [*EXAMPLES, "wafer_handler", "theta_r_z"])
+def test_tool_positions_are_pinocchios_forward_kinematics(name: str) -> None:
+    """The compiled forward kinematics of the tool frame against Pinocchio's
+    framesForwardKinematics at random motor positions (revolute, prismatic and mimic joints)."""
+    if name in ("wafer_handler", "theta_r_z"):
+        robot = build_plant(sc.load() if name == "wafer_handler" else sc.load(Z_LIFT)).model
+    else:
+        path, entry = example(name)
+        robot = RobotModel.from_urdf(path, tool_frame=entry.tool_frame, locked_joints=entry.locked_joints)
+    theta = np.random.default_rng(3).uniform(-2.0, 2.0, (40, robot.nq))
+    pm, data = robot.pin_model, robot.pin_model.createData()
+    fid = pm.getFrameId(robot.spec.tool_frame)
+    expected = []
+    for q in theta @ robot.T.T:
+        pin.framesForwardKinematics(pm, data, q)
+        expected.append(data.oMf[fid].translation.copy())
+    got = tool_positions(robot, theta)
+    assert np.abs(got - np.array(expected)).max() < 1e-12
+    assert np.ptp(got, axis=0).max() > 0.05  # the tool moves: the comparison is not of constants
 
 
 def test_per_motor_keys_are_sized_to_the_robot() -> None:

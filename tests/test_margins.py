@@ -39,7 +39,7 @@ def test_margins_of_a_delayed_integrator_match_closed_forms(k: float, d: int) ->
     h = loop_response(a, b, c, T, 0, f)  # the helper returns −C (zI − A)⁻¹ B = L
     z = np.exp(2j * np.pi * f * T)
     np.testing.assert_allclose(h, k * T * z ** (-d) / (z - 1), rtol=1e-9)
-    got = loop_margins(h, f, T)
+    got = loop_margins(h, f)
     wc = (2 / T) * np.arcsin(k * T / 2)  # |L| = kT / (2 sin(ωT/2)) = 1
     pm = np.degrees(np.pi / 2 - wc * T / 2 - d * wc * T)
     assert got["gain_crossover_hz"] == pytest.approx(wc / (2 * np.pi), rel=2e-3)
@@ -80,7 +80,7 @@ def test_delay_margin_predicts_where_the_delayed_loop_goes_unstable() -> None:
     scenario = sc.load(None, {"controller.observer.delay_aligned": False})
     a, b, c, dt = linear_loop(scenario)
     f = np.logspace(-1, np.log10(999.9), 3000)
-    margin_ms = min(loop_margins(loop_response(a, b, c, dt, m, f), f, dt)["delay_ms"] for m in (0, 1))
+    margin_ms = min(loop_margins(loop_response(a, b, c, dt, m, f), f)["delay_ms"] for m in (0, 1))
     predicted = margin_ms * 1e-3 / dt  # samples
     onset = next(
         d for d in range(1, 60)
@@ -157,7 +157,7 @@ def test_upper_and_lower_gain_margins_of_the_conditionally_stable_loop() -> None
     f = np.logspace(-1, np.log10(999.9), 40000)
     for motor in (0, 1):
         h = loop_response(loop_a, loop_b, loop_c, dt, motor, f)
-        got = loop_margins(h[::20], f[::20], dt)  # 2000 points for the tool, 40 000 for the reference
+        got = loop_margins(h[::20], f[::20])  # 2000 points for the tool, 40 000 for the reference
         k = np.nonzero((np.sign(h.imag[:-1]) != np.sign(h.imag[1:])) & (h.real[:-1] < 0))[0]
         w = h.imag[k] / (h.imag[k] - h.imag[k + 1])  # linear interpolation of Im L = 0
         crossing_hz, gain = f[k] + w * (f[k + 1] - f[k]), np.abs(h[k] + w * (h[k + 1] - h[k]))
@@ -168,3 +168,34 @@ def test_upper_and_lower_gain_margins_of_the_conditionally_stable_loop() -> None
         assert got["gain_reduction_db"] == pytest.approx(-20 * np.log10(gain[gain > 1].min()), abs=0.05)
         assert got["lower_phase_crossover_hz"] == pytest.approx(lower, rel=0.01)
         assert got["gain_db"] > 0 > got["gain_reduction_db"]
+
+
+@pytest.mark.parametrize(
+    "feedback,overrides",
+    [
+        ("model-correction", {}),
+        ("conventional", {}),
+        ("notch", {"plant.flex.frequency_hz": 15.0}),
+        ("model-correction", {"controller.pd.bandwidth_hz": 20.0, "controller.delay_samples": 3}),
+        ("raw", {"controller.observer.bandwidth_hz": 150.0}),
+    ],
+)
+def test_frd_margins_equal_python_controls_stability_margins(feedback: str, overrides: dict) -> None:
+    """ddrobot.margins reimplements python-control's frequency-response-data margins (for speed):
+    every crossing it finds is python-control's, to rounding, on loops with several crossings."""
+    import control
+
+    from ddrobot.analysis import linear_system
+    from ddrobot.margins import frd_margins
+
+    loop = linear_system(sc.resolve(None, {"controller.feedback": feedback, **overrides}))
+    f = np.logspace(-1, np.log10(0.4999 / loop.dt), 600)
+    crossings = 0
+    for m in range(loop.b.shape[1]):
+        h = loop_response(loop.a, loop.b, loop.c, loop.dt, m, f)
+        expected = control.stability_margins(control.frd(h, 2 * np.pi * f, dt=loop.dt), returnall=True)
+        got = frd_margins(h, 2 * np.pi * f)
+        for mine, theirs in zip(got, expected, strict=True):
+            np.testing.assert_allclose(mine, np.atleast_1d(theirs), rtol=1e-12, atol=1e-12)
+        crossings += len(got.w_c) + len(got.w_180)
+    assert crossings >= 2  # the comparison is of crossings found, not of empty lists

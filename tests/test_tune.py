@@ -147,9 +147,32 @@ def test_an_interrupted_tune_resumes_and_evaluates_the_cut_trial_again(tmp_path,
     assert run.summary["complete"] and run.summary["variants"]["raw"]["trials"] == 5
 
 
-def test_tune_on_the_embedded_dask_cluster(tmp_path: Path) -> None:
-    run = tune.execute(rigid_spec(3), tmp_path, workers=1, progress=False)
-    assert run.evaluated == 3 and run.summary["variants"]["raw"]["feasible"] == 3
+def _trials_of(folder: Path) -> list:
+    return [(t.number, t.params, t.value, t.user_attrs["result"]["failed"]) for t in study_trials(folder)]
+
+
+def test_the_same_spec_asks_the_same_trials_on_any_cluster(tmp_path: Path) -> None:
+    """Rounds of asked trials, told in trial order: in this process, on the embedded cluster with
+    1 or 2 workers and on a separate scheduler, the same trials (parameters, values, failures) and
+    the same best. Some trials fail the phase margin, so the case order between rounds acts."""
+    from distributed import LocalCluster
+
+    spec = rigid_spec(6, seed=4, phase_margin_deg=60.0)
+    spec["tune"]["batch"] = 3
+    spec["parameters"]["controller.pd.bandwidth_hz"] = {"low": 2.0, "high": 12.0}
+    spec["set"] = {k: v for k, v in RIGID.items() if k != "controller.pd.bandwidth_hz"}
+    spec["cases"] = {"grid": {"plant.mass_scale": [0.9, 1.1]}}
+    inline = tune.execute(spec, tmp_path / "inline", in_process=True, progress=False)
+    expected = _trials_of(tmp_path / "inline")
+    failures = [f for *_, f in expected]
+    assert "phase_margin_deg" in failures and None in failures  # feasible and infeasible trials
+    for workers in (1, 2):
+        run = tune.execute(spec, tmp_path / f"workers{workers}", workers=workers, progress=False)
+        assert _trials_of(tmp_path / f"workers{workers}") == expected
+        assert run.summary["variants"] == inline.summary["variants"]
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        tune.execute(spec, tmp_path / "scheduler", scheduler=cluster.scheduler_address, progress=False)
+    assert _trials_of(tmp_path / "scheduler") == expected
 
 
 def test_another_spec_on_a_tuned_folder_needs_force(tmp_path: Path) -> None:
@@ -177,7 +200,15 @@ def mutate(path: str, value: object) -> dict:
     [
         ("colour", 1, "colour: unknown key"),
         ("tune/sampler", "grid", "tune.sampler: 'grid' is not allowed; one of tpe, cmaes"),
-        ("tune/trials", 0, "tune.trials: 0 is not allowed; a whole number ≥ 1"),
+        ("tune/trials", 0, "tune.trials: 0 is not allowed; a whole number from 1 to 100,000"),
+        ("tune/batch", 300, "tune.batch: 300 is not allowed; a whole number from 1 to 256"),
+        ("tune/seed", -1, "tune.seed: -1 is not allowed; a whole number from 0 to 4,294,967,295"),
+        ("cases/sample", {"n": 20000, "ranges": {"plant.payload.mass": [0.0, 1.0]}},
+         "cases.sample.n: 20000 is not allowed; a whole number from 1 to 10,000"),
+        ("constraints/phase_margin_deg", 120.0,
+         "constraints.phase_margin_deg: 120.0 is not allowed; a number from 0 to 90 degrees"),
+        ("constraints/gain_margin_db", -3.0, "constraints.gain_margin_db: -3.0 is not allowed; a number"),
+        ("constraints/sensitivity_peak_db", 50.0, "constraints.sensitivity_peak_db: 50.0 is not allowed"),
         ("tune/variants", ["fast"], "tune.variants: ['fast'] is not allowed"),
         ("parameters/plant.nothing", {"low": 1, "high": 2}, "parameters.plant.nothing: unknown key"),
         (f"parameters/{DAMPING}/high", 0.1, f"parameters.{DAMPING}.high: 0.1 is not allowed"),

@@ -7,6 +7,10 @@ import os
 # experiments/ur5_joint_move.toml --quick` took 27.6 s with one thread, 44.7 s with two, on 2 cores.
 # Parallelism comes from worker processes. Set before numpy loads; a value already set wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# LLVM at -O2 instead of numba's -O3 for the loop's kernels: the first compile took 19.7 s against
+# 24.5 s, the paper run 34.0 against 33.5 ms (best of 9; equal within this machine's noise).
+# Read when numba is first imported: a value already set, or numba imported before ddrobot, wins.
+os.environ.setdefault("NUMBA_OPT", "2")
 
 from ddrobot.errors import InputError
 from ddrobot.kinematics import RadialArm

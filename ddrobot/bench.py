@@ -188,7 +188,11 @@ def _scipy_run(paper: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _sweep_figures(workers: int) -> dict[str, Any]:
+def _sweep_figures(workers: int, single_rtf: float) -> dict[str, Any]:
+    """Each shipped sweep on an embedded cluster of ``workers``: its rate with the start-up and
+    the summary included and in the steady state, and each as an efficiency, the rate over
+    ``workers`` × the single run's real-time factor ``single_rtf`` (1: every core simulating as
+    fast as one run alone)."""
     from ddrobot.sweep import execute, load_spec
 
     out: dict[str, Any] = {"workers": workers, "repeats": SWEEP_REPEATS}
@@ -206,6 +210,8 @@ def _sweep_figures(workers: int) -> dict[str, Any]:
             "wall_time_s": figure(wall, "s"),
             "sim_seconds_per_wall_second": figure(sim / wall, "s/s"),
             "steady_sim_seconds_per_wall_second": figure(sim / run.elapsed_s, "s/s"),
+            "efficiency": figure(sim / wall / (workers * single_rtf), "1"),
+            "steady_efficiency": figure(sim / run.elapsed_s / (workers * single_rtf), "1"),
         }
     return out
 
@@ -234,10 +240,10 @@ def _scaling(paper: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _child(code: str, env: dict[str, str] | None = None) -> dict[str, Any]:
+def _child(code: str, env: dict[str, str] | None = None, cwd: Path | None = None) -> dict[str, Any]:
     proc = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env={**os.environ, **(env or {})},
-        timeout=600, check=True,
+        timeout=900, check=True, cwd=cwd,
     )  # fmt: skip
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -272,7 +278,8 @@ TUNE_TRIALS = 12  # per variant: a short run of experiments/robust_tuning.toml
 
 
 def _tune_figures(workers: int) -> dict[str, Any]:
-    """Trials per second of ``ddrobot tune`` on the shipped spec (all five variants, 18 plant cases)."""
+    """Trials per second of ``ddrobot tune`` on the shipped spec (its three variants, 18 plant
+    cases), start-up and outputs included, and in the steady state."""
     from ddrobot.tune import execute
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -288,6 +295,33 @@ def _tune_figures(workers: int) -> dict[str, Any]:
         "trials_per_second": figure(run.evaluated / wall, "1/s"),
         "steady_trials_per_second": figure(run.evaluated / run.elapsed_s, "1/s"),
     }
+
+
+BASELINE = "645e6af"  # the engine before sweeps and tuning ran at the kernels' speed (issue 24)
+_CHILD_TUNE = """
+import json
+from ddrobot import bench
+from ddrobot.simulation import compile_kernels
+compile_kernels()
+print(json.dumps(bench._tune_figures({workers})))
+"""
+
+
+def _tune_baseline(workers: int) -> dict[str, Any] | None:
+    """:func:`_tune_figures` of the :data:`BASELINE` commit, rerun in a child process from this
+    clone's git history (None without it). Its sources go to a fixed folder in the temporary
+    directory, so numba's cache of them outlives the run (the first one compiles, a minute)."""
+    root = Path(__file__).resolve().parent.parent
+    tree = Path(tempfile.gettempdir()) / f"ddrobot-bench-baseline-{BASELINE}"
+    try:
+        if not (tree / "ddrobot" / "bench.py").is_file():
+            archive = subprocess.run(["git", "-C", str(root), "archive", BASELINE], capture_output=True,
+                                     check=True, timeout=60).stdout  # fmt: skip
+            tree.mkdir(parents=True, exist_ok=True)
+            subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return _child(_CHILD_TUNE.format(workers=workers), {"PYTHONPATH": str(tree)}, cwd=tree)
 
 
 def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
@@ -308,7 +342,7 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     process = _process_figures()
     out["first_compile_s"] = process.pop("first_compile_s")
     t0 = time.perf_counter()
-    out["sweep"] = _sweep_figures(workers)
+    out["sweep"] = _sweep_figures(workers, out["single_run"]["real_time_factor"]["value"])
     sweep_wall = time.perf_counter() - t0
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     out["peak_rss_mb"] = {
@@ -320,6 +354,12 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     out["reproduce"] = _reproduce_figures()
     out["sweep"]["bench_wall_s"] = figure(sweep_wall, "s")
     out["tune"] = _tune_figures(workers)
+    baseline = _tune_baseline(workers)
+    if baseline is not None:
+        out["tune"]["baseline"] = {"commit": BASELINE, **{k: baseline[k] for k in ("wall_time_s", "trials_per_second")}}
+        out["tune"]["speedup_vs_baseline"] = figure(
+            out["tune"]["trials_per_second"]["value"] / baseline["trials_per_second"]["value"], "x"
+        )
     return out
 
 

@@ -37,6 +37,9 @@ __all__ = [
 CONTINUE, FINISHED, SATURATED, DIVERGED = 0, 1, 2, 3
 """Status codes of :func:`run_ticks`."""
 
+# No kernel asks numba to inline another (inline="always"): LLVM inlines what pays at run time,
+# and numba's own inlining of the helpers and tree walks made the first compile 67 s against
+# 24 s without it, for the same run time (the paper run 33.5 ms either way, best of 9).
 # The per-stage kernels only index arrays that their callers own and never allocate, so they are
 # compiled without numba's reference counting (NRT): with it, every call increfs and decrefs each
 # array argument (two out-of-line atomic calls per array), which measured 40 % of a plant
@@ -83,12 +86,12 @@ class Tree(NamedTuple):
     gravity: np.ndarray
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _cross(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> tuple[float, float, float]:
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _to_child(frame: np.ndarray, i: int, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
     """rᵀ x with r = frame[i, 0:9] (row-major): a parent-frame vector in body i's frame."""
     return (
@@ -98,12 +101,12 @@ def _to_child(frame: np.ndarray, i: int, x0: float, x1: float, x2: float) -> tup
     )
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _add(x: tuple[float, float, float], y0: float, y1: float, y2: float) -> tuple[float, float, float]:
     return x[0] + y0, x[1] + y1, x[2] + y2
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _kinematics(tree: Tree, vec: np.ndarray, body: np.ndarray) -> None:
     """body i's axes in its parent's frame, body[i, 0:9], and its origin there, body[i, _ORIGIN:],
     with q = vec[_Q]: placement rotation · exp(axis · q_i) and the placement's translation for a
@@ -146,7 +149,7 @@ def _kinematics(tree: Tree, vec: np.ndarray, body: np.ndarray) -> None:
             body[i, 3 * r + 2] = p0 * r02 + p1 * r12 + p2 * r22
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _rnea(tree: Tree, vec: np.ndarray, gravity: bool, body: np.ndarray) -> None:
     """vec[_NLE] = C(q, v) v (+ g(q)), v = vec[_V]: RNEA at zero acceleration, joint coordinates
     (N m at a revolute joint, N at a prismatic one).
@@ -246,7 +249,7 @@ def _rnea(tree: Tree, vec: np.ndarray, gravity: bool, body: np.ndarray) -> None:
     _backward(tree, body, 9, vec, _NLE)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _backward(tree: Tree, body: np.ndarray, col: int, out: np.ndarray, row: int) -> None:
     """Backward pass of RNEA: project each body force (body[i, col:col+6], linear then angular)
     on its joint's motion (the torque about a revolute axis, N m; the force along a prismatic one,
@@ -279,7 +282,7 @@ def _backward(tree: Tree, body: np.ndarray, col: int, out: np.ndarray, row: int)
             body[p, col + 5] += body[i, 6] * n0 + body[i, 7] * n1 + body[i, 8] * n2 + c2
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -> None:
     """Joint-space inertia M_q in vec[_MQ:] by the composite-rigid-body algorithm (Pinocchio's
     ``crba``): each subtree's mass, first moment and inertia about its joint origin are summed
@@ -401,7 +404,7 @@ def mass_and_bias(
     :meth:`RobotModel.mass_matrix` and :meth:`RobotModel.bias` (``gravity=False``):
     M = Tᵀ M_q(Tθ) T + diag(J_rotor), h = Tᵀ nle(Tθ, Tθ̇). ``work`` comes from :func:`workspace`.
     """
-    _mass_and_bias_at(tree, theta, 0, dtheta, 0, gravity, m_out, h_out, work.body, work.column, work.vectors)
+    _mass_and_bias_at(tree, theta, int(0), dtheta, int(0), gravity, m_out, h_out, work.body, work.column, work.vectors)
 
 
 @nb.njit(**HOT)
@@ -410,7 +413,11 @@ def _mass_and_bias_at(
     m_out: np.ndarray, h_out: np.ndarray, body: np.ndarray, column: np.ndarray, vec: np.ndarray,
 ) -> None:  # fmt: skip
     """:func:`mass_and_bias` at θ = x[i_theta : i_theta + n], θ̇ = xd[i_dtheta : …] (no views:
-    array views cost reference counting in a hot kernel)."""
+    array views cost reference counting in a hot kernel).
+
+    Callers pass constants as ``int(0)`` and ``bool(True)``: a bare 0 or True is a numba literal
+    type, and each combination of them would compile this tree walk once more (4 s each).
+    """
     n = m_out.shape[0]
     tmap = tree.motor
     for r in range(n):
@@ -516,7 +523,7 @@ class ServoKernel(NamedTuple):
     ints: np.ndarray  # int64 (4,)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(**HOT)
 def _motor(params: np.ndarray, row: int, n: int, i: int) -> float:
     return params[PLANT_MOTOR + row * n + i]
 
@@ -615,7 +622,7 @@ def plant_rhs(
             force[i] = tau + load
     if proximal:  # the encoder side's own dynamics: M_r(θ_r) θ̈_r + h_r = τ − spring
         rf = sc.rotor_force
-        _mass_and_bias_at(pk.rotor_tree, y, 0, y, 2 * n, True, sc.mass, sc.nle, sc.body, sc.column,
+        _mass_and_bias_at(pk.rotor_tree, y, int(0), y, 2 * n, bool(True), sc.mass, sc.nle, sc.body, sc.column,
                           sc.vectors)  # fmt: skip
         for i in range(n):
             rf[i] -= sc.nle[i]
@@ -623,9 +630,9 @@ def plant_rhs(
         for i in range(n):
             dy[2 * n + i] = sc.acc[i]
     if flexible:
-        _mass_and_bias_at(tree, y, n, y, 3 * n, True, sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
+        _mass_and_bias_at(tree, y, n, y, 3 * n, bool(True), sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
     else:
-        _mass_and_bias_at(tree, y, 0, y, n, True, sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
+        _mass_and_bias_at(tree, y, int(0), y, n, bool(True), sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
     for i in range(n):
         force[i] -= sc.nle[i]
     _solve(sc.mass, force, sc.acc, sc.lu)
@@ -738,7 +745,7 @@ def servo_step(
     else:
         for i in range(n):
             signals[2, i] = 0.0
-    _mass_and_bias_at(sk.tree, theta, 0, signals[3], 0, True, sc.mass, sc.nle, sc.body, sc.column,
+    _mass_and_bias_at(sk.tree, theta, int(0), signals[3], int(0), bool(True), sc.mass, sc.nle, sc.body, sc.column,
                       sc.vectors)  # fmt: skip  # M̂ and ĥ + ĝ: the controller's model compensates gravity
     any_saturated = False
     for i in range(n):

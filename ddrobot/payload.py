@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-import yourdfpy
 
 from ddrobot.atomic import atomic_write_text
 from ddrobot.errors import InputError
@@ -114,6 +113,8 @@ def write_payload_urdf(
     xml, path = read_urdf_text(src)
     original = parse_urdf(xml, str(path))
     find_link(original, link)
+    import yourdfpy  # here: loading it (and trimesh) costs a second, and only this writer needs it
+
     robot = yourdfpy.URDF.load(
         str(path), build_scene_graph=False, build_collision_scene_graph=False, load_meshes=False
     )

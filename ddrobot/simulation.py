@@ -13,10 +13,9 @@ import dataclasses
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from controllers import (
     ComplianceFeedforward,
@@ -44,6 +43,9 @@ from ddrobot.references import tool_positions
 from ddrobot.robots import build_robot
 from ddrobot.sensors import Encoder
 from ddrobot.trajectory import Reference
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "ENGINES",
@@ -487,18 +489,22 @@ def _timeseries(
         for i in range(plant.n):
             columns[f"{name}.m{i + 1}"] = log[name][:, i]
     columns.update({k: v for k, v in scalars.items() if k != "t"})
+    import pandas as pd  # here: a sweep's worker keeps no time series and need not import pandas
+
     return pd.DataFrame(columns, copy=False), arrays
 
 
 COMPILE_NOTICE_S = 2.0  # s: a kernel load slower than this is a compile, and says so on stderr
+COMPILE_ESTIMATE_S = 60  # s: a first compile (an empty numba cache) on a 2-core machine
 
 
-def compile_kernels() -> float:
+def compile_kernels(announce: bool = True) -> float:
     """Compile (or load from numba's on-disk cache) the loop's kernels; returns the seconds taken.
 
     Call once in a parent process before starting workers, so they find the cache warm. A compile
     (an empty or stale cache) is never silent: after ``COMPILE_NOTICE_S`` one line on stderr says
-    what is happening, and a second one how long it took.
+    what is happening, and a second one how long it took (``announce=False``: neither, and no
+    thread is started, as a fork server needs).
     """
     import sys
     import threading
@@ -509,17 +515,20 @@ def compile_kernels() -> float:
 
     def notice() -> None:
         announced.set()
-        print("ddrobot: compiling the loop's kernels, once (numba caches them; about a minute)",
+        print(f"ddrobot: compiling the loop's kernels, once (numba caches them), about {COMPILE_ESTIMATE_S} s",
               file=sys.stderr, flush=True)  # fmt: skip
 
-    timer = threading.Timer(COMPILE_NOTICE_S, notice)
-    timer.daemon = True
+    timer = threading.Timer(COMPILE_NOTICE_S, notice) if announce else None
     t0 = time.perf_counter()
-    timer.start()
+    if timer is not None:
+        timer.daemon = True
+        timer.start()
     try:
         simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0}))
     finally:
-        timer.cancel()
+        if timer is not None:
+            timer.cancel()
+            timer.join()
     seconds = time.perf_counter() - t0
     if announced.is_set():
         print(f"ddrobot: kernels compiled in {seconds:.0f} s", file=sys.stderr, flush=True)

@@ -81,6 +81,7 @@ __all__ = [
     "run_batch",
     "run_case",
     "run_sweep",
+    "start_worker_server",
 ]
 
 SPEC, RESULTS, SUMMARY = "spec.toml", "results", "summary.html"
@@ -358,9 +359,9 @@ def _row_files(results: Path) -> dict[str, Path]:
 
 def _finished(files: dict[str, Path]) -> set[str]:
     """The case ids whose row says ok or diverged (a rerun skips them)."""
-    import pandas as pd
+    import pyarrow.parquet as pq
 
-    status = {c: pd.read_parquet(p, columns=["status"])["status"].iat[0] for c, p in files.items()}
+    status = {c: pq.read_table(p, columns=["status"])["status"][0].as_py() for c, p in files.items()}
     return {c for c, s in status.items() if s in FINISHED}
 
 
@@ -378,16 +379,23 @@ def load_results(out: str | os.PathLike[str]) -> pd.DataFrame:
 
     Rows left by cases an earlier version of the spec had are not included.
     """
-    import pandas as pd
-
     folder = Path(out)
     if not (folder / SPEC).is_file():
         raise InputError(f"sweep: {str(folder)!r} is not a sweep folder (no {SPEC})")
     spec = load_spec(folder / SPEC)
-    files = _row_files(folder / RESULTS)
-    frames = [pd.read_parquet(files[c.case_id]) for c in spec.cases() if c.case_id in files]
+    return _rows(folder / RESULTS, spec.cases(), spec.columns)
+
+
+def _rows(results: Path, cases: list[Case], columns: list[str]) -> pd.DataFrame:
+    """The rows of ``cases`` found in ``results``, in case order (pandas' concatenation of them;
+    each read by pyarrow, a tenth of ``pandas.read_parquet``'s cost for a one-row file)."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    files = _row_files(results)
+    frames = [pq.read_table(files[c.case_id]).to_pandas() for c in cases if c.case_id in files]
     if not frames:
-        return pd.DataFrame(columns=[ROW_KEYS[0], *spec.columns, *ROW_KEYS[1:]])
+        return pd.DataFrame(columns=[ROW_KEYS[0], *columns, *ROW_KEYS[1:]])
     return pd.concat(frames, ignore_index=True)
 
 
@@ -428,8 +436,12 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
             client.run(_warm_worker)
             yield client
         return
+    import dask
+
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+    method = start_worker_server()
+    with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
     client = Client(cluster)
     try:
         client.run(_warm_worker)  # imports and kernels loaded on every worker before the first case
@@ -440,6 +452,29 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Client]:
                 close(timeout=CLOSE_TIMEOUT_S)
             except (OSError, TimeoutError, RuntimeError):
                 pass  # the worker processes are daemons: they end with this process
+
+
+WORKER_PRELOAD = "ddrobot.worker_preload"
+
+
+def start_worker_server() -> str:
+    """Start the embedded cluster's fork server now, if this platform has one, and return the
+    multiprocessing start method its workers will use ("forkserver", else "spawn").
+
+    The server (multiprocessing's forkserver, a single-threaded process) imports
+    :mod:`ddrobot.worker_preload` once: the engine, Dask's worker and the compiled kernels. Each
+    worker forked from it starts warm in a fraction of a second, where a spawned one imports
+    everything again (about 4 s here). Called early, the server loads while this process prepares
+    the run; calling it again does nothing.
+    """
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"
+    multiprocessing.get_context("forkserver").set_forkserver_preload([WORKER_PRELOAD])
+    forkserver.ensure_running()
+    return "forkserver"
 
 
 def _warm_worker() -> None:
@@ -524,6 +559,8 @@ def execute(
     if workers is not None and scheduler is not None:
         raise InputError("--workers: not allowed with --scheduler (the cluster has its own workers)")
     check_workers(workers)
+    if scheduler is None:
+        start_worker_server()  # the workers' server loads while the cases are prepared
     sweep = load_spec(spec)
     cases = sweep.cases()
     folder = Path(out)
@@ -541,13 +578,13 @@ def execute(
         if scheduler is None:
             from ddrobot.simulation import compile_kernels
 
-            compile_kernels()  # fill numba's cache once here, not in every new worker
+            compile_kernels()  # numba's cache filled here if it is cold (the workers' server loads it too)
         with dask_client(workers, scheduler) as client:
             for case in todo:  # old rows (failed, or forced) go once the cluster is reachable
                 if case.case_id in files:
                     files[case.case_id].unlink()
             elapsed = _run_cases(todo, results, client, len(cases), progress)
-    table = load_results(folder)
+    table = _rows(results, cases, sweep.columns)
     with writing(folder):
         write_summary(table, sweep, folder / SUMMARY)
     return SweepRun(table, len(todo), len(cases) - len(todo), elapsed, folder)

@@ -45,7 +45,7 @@ from controllers import FEEDBACK_VARIANTS
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write_text, check_folder, writing
 from ddrobot.errors import ClusterLost, InputError
-from ddrobot.sweep import check_workers, dask_client, run_case
+from ddrobot.sweep import check_workers, dask_client, run_case, start_worker_server
 from ddrobot.tune_spec import (
     FEEDBACK_KEY,
     LINEAR_CONSTRAINTS,
@@ -542,13 +542,15 @@ def execute(
     check_workers(workers)
     if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or trials < 1):
         raise InputError(f"--trials: {trials!r} is not allowed; a whole number ≥ 1")
+    if scheduler is None and not in_process:
+        start_worker_server()  # the workers' server loads while the spec and studies are prepared
     tune = load_spec(spec)
     if trials is not None:
         tune = replace(tune, trials=trials)
     folder = Path(out)
     check_folder(folder)
     _check_same_spec(folder, tune, force)
-    compile_kernels()  # numba's cache filled once here, not in every new worker
+    compile_kernels()  # numba's cache filled here if it is cold (the workers' server loads it too)
     first = tune.cases[0].scenario
     nominal = run_case(
         sc.resolve(first, {FEEDBACK_KEY: tune.variants[0]}), read_urdf_text(first["robot"]["urdf"])[0]

@@ -277,3 +277,20 @@ def test_the_controller_compensates_gravity_in_both_engines() -> None:
     _, signals, _ = kernels.servo_replay(sk, np.array(state.estimator.buffer), np.zeros((2, 3)),
                                          np.array(state.motion.v_prev), theta, ref)  # fmt: skip
     np.testing.assert_allclose(signals[:, 1], readable, rtol=0, atol=1e-12)
+
+
+def test_a_compile_is_announced_on_stderr_that_is_not_a_terminal(monkeypatch, capsys) -> None:
+    """Any kernel load slower than COMPILE_NOTICE_S is announced in one line with the expected
+    time and followed by the time it took, on a stderr that is not a terminal (pytest's); with
+    ``announce=False`` (the fork server of the workers) nothing is printed."""
+    from ddrobot import simulation
+
+    monkeypatch.setattr(simulation, "COMPILE_NOTICE_S", 0.0)  # every load counts as a compile
+    simulation.compile_kernels()
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("ddrobot: compiling the loop's kernels, once")
+    assert f"about {simulation.COMPILE_ESTIMATE_S} s" in lines[0]
+    assert lines[1].startswith("ddrobot: kernels compiled in ")
+    simulation.compile_kernels(announce=False)
+    assert capsys.readouterr().err == ""

@@ -356,7 +356,8 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     out["tune"] = _tune_figures(workers)
     baseline = _tune_baseline(workers)
     if baseline is not None:
-        out["tune"]["baseline"] = {"commit": BASELINE, **{k: baseline[k] for k in ("wall_time_s", "trials_per_second")}}
+        kept = ("wall_time_s", "trials_per_second")
+        out["tune"]["baseline"] = {"commit": BASELINE, **{k: baseline[k] for k in kept}}
         out["tune"]["speedup_vs_baseline"] = figure(
             out["tune"]["trials_per_second"]["value"] / baseline["trials_per_second"]["value"], "x"
         )

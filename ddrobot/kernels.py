@@ -404,7 +404,9 @@ def mass_and_bias(
     :meth:`RobotModel.mass_matrix` and :meth:`RobotModel.bias` (``gravity=False``):
     M = Tᵀ M_q(Tθ) T + diag(J_rotor), h = Tᵀ nle(Tθ, Tθ̇). ``work`` comes from :func:`workspace`.
     """
-    _mass_and_bias_at(tree, theta, int(0), dtheta, int(0), gravity, m_out, h_out, work.body, work.column, work.vectors)
+    zero = np.int64(0)
+    _mass_and_bias_at(tree, theta, zero, dtheta, zero, gravity, m_out, h_out, work.body, work.column,
+                      work.vectors)  # fmt: skip
 
 
 @nb.njit(**HOT)
@@ -415,7 +417,7 @@ def _mass_and_bias_at(
     """:func:`mass_and_bias` at θ = x[i_theta : i_theta + n], θ̇ = xd[i_dtheta : …] (no views:
     array views cost reference counting in a hot kernel).
 
-    Callers pass constants as ``int(0)`` and ``bool(True)``: a bare 0 or True is a numba literal
+    Callers pass constants as ``np.int64(0)`` and ``np.bool_(True)``: a bare 0 or True is a numba literal
     type, and each combination of them would compile this tree walk once more (4 s each).
     """
     n = m_out.shape[0]
@@ -620,9 +622,10 @@ def plant_rhs(
             force[i] = spring + load
         else:
             force[i] = tau + load
+    zero, gravity = np.int64(0), np.bool_(True)  # not numba literals (see _mass_and_bias_at)
     if proximal:  # the encoder side's own dynamics: M_r(θ_r) θ̈_r + h_r = τ − spring
         rf = sc.rotor_force
-        _mass_and_bias_at(pk.rotor_tree, y, int(0), y, 2 * n, bool(True), sc.mass, sc.nle, sc.body, sc.column,
+        _mass_and_bias_at(pk.rotor_tree, y, zero, y, 2 * n, gravity, sc.mass, sc.nle, sc.body, sc.column,
                           sc.vectors)  # fmt: skip
         for i in range(n):
             rf[i] -= sc.nle[i]
@@ -630,9 +633,9 @@ def plant_rhs(
         for i in range(n):
             dy[2 * n + i] = sc.acc[i]
     if flexible:
-        _mass_and_bias_at(tree, y, n, y, 3 * n, bool(True), sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
+        _mass_and_bias_at(tree, y, n, y, 3 * n, gravity, sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
     else:
-        _mass_and_bias_at(tree, y, int(0), y, n, bool(True), sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
+        _mass_and_bias_at(tree, y, zero, y, n, gravity, sc.mass, sc.nle, sc.body, sc.column, sc.vectors)
     for i in range(n):
         force[i] -= sc.nle[i]
     _solve(sc.mass, force, sc.acc, sc.lu)
@@ -745,8 +748,9 @@ def servo_step(
     else:
         for i in range(n):
             signals[2, i] = 0.0
-    _mass_and_bias_at(sk.tree, theta, int(0), signals[3], int(0), bool(True), sc.mass, sc.nle, sc.body, sc.column,
-                      sc.vectors)  # fmt: skip  # M̂ and ĥ + ĝ: the controller's model compensates gravity
+    zero, gravity = np.int64(0), np.bool_(True)  # M̂ and ĥ + ĝ: the model compensates gravity
+    _mass_and_bias_at(sk.tree, theta, zero, signals[3], zero, gravity, sc.mass, sc.nle, sc.body, sc.column,
+                      sc.vectors)  # fmt: skip
     any_saturated = False
     for i in range(n):
         acc = 0.0

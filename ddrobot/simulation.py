@@ -515,8 +515,8 @@ def compile_kernels(announce: bool = True) -> float:
 
     def notice() -> None:
         announced.set()
-        print(f"ddrobot: compiling the loop's kernels, once (numba caches them), about {COMPILE_ESTIMATE_S} s",
-              file=sys.stderr, flush=True)  # fmt: skip
+        print(f"ddrobot: compiling the loop's kernels, once (numba caches them), about "
+              f"{COMPILE_ESTIMATE_S} s", file=sys.stderr, flush=True)  # fmt: skip
 
     timer = threading.Timer(COMPILE_NOTICE_S, notice) if announce else None
     t0 = time.perf_counter()

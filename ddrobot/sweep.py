@@ -61,6 +61,7 @@ from ddrobot.urdf_io import read_urdf_text
 
 if TYPE_CHECKING:
     import pandas as pd
+    import pyarrow as pa
     from distributed import Client
 
 __all__ = [
@@ -365,13 +366,15 @@ def _finished(files: dict[str, Path]) -> set[str]:
     return {c for c, s in status.items() if s in FINISHED}
 
 
-def _write_row(results: Path, case: Case, outcome: dict[str, Any]) -> None:
+def _write_row(results: Path, case: Case, outcome: dict[str, Any]) -> pa.Table:
+    """Write a case's row file (atomically); returns the row as written."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     row = {"case_id": case.case_id, **case.params, **{k: outcome[k] for k in ROW_KEYS[1:]}}
     table = pa.Table.from_pylist([{**row, **outcome.get("metrics", {})}])  # 3x faster than pandas
     atomic_write(results / f"{case.case_id}.parquet", lambda p: pq.write_table(table, p))
+    return table
 
 
 def load_results(out: str | os.PathLike[str]) -> pd.DataFrame:
@@ -386,14 +389,19 @@ def load_results(out: str | os.PathLike[str]) -> pd.DataFrame:
     return _rows(folder / RESULTS, spec.cases(), spec.columns)
 
 
-def _rows(results: Path, cases: list[Case], columns: list[str]) -> pd.DataFrame:
-    """The rows of ``cases`` found in ``results``, in case order (pandas' concatenation of them;
-    each read by pyarrow, a tenth of ``pandas.read_parquet``'s cost for a one-row file)."""
+def _rows(
+    results: Path, cases: list[Case], columns: list[str], written: dict[str, pa.Table] | None = None
+) -> pd.DataFrame:
+    """The rows of ``cases`` found in ``results``, in case order: pandas' concatenation of them,
+    each read by pyarrow (a tenth of ``pandas.read_parquet``'s cost for a one-row file), or taken
+    from ``written`` (case id -> the row this process just wrote, the same table)."""
     import pandas as pd
     import pyarrow.parquet as pq
 
+    written = written or {}
     files = _row_files(results)
-    frames = [pq.read_table(files[c.case_id]).to_pandas() for c in cases if c.case_id in files]
+    frames = [(written[c.case_id] if c.case_id in written else pq.read_table(files[c.case_id])).to_pandas()
+              for c in cases if c.case_id in written or c.case_id in files]  # fmt: skip
     if not frames:
         return pd.DataFrame(columns=[ROW_KEYS[0], *columns, *ROW_KEYS[1:]])
     return pd.concat(frames, ignore_index=True)
@@ -483,9 +491,11 @@ def _warm_worker() -> None:
     compile_kernels()
 
 
-def _run_cases(cases: list[Case], results: Path, client: Client, total: int, progress: bool) -> float:
-    """Run ``cases`` on the cluster in batches, writing each row as its batch arrives; returns the
-    wall time, s."""
+def _run_cases(
+    cases: list[Case], results: Path, client: Client, total: int, progress: bool, written: dict[str, pa.Table]
+) -> float:
+    """Run ``cases`` on the cluster in batches, writing each row as its batch arrives (and keeping
+    it in ``written``, by case id); returns the wall time, s."""
     from distributed import as_completed
     from tqdm import tqdm
 
@@ -521,7 +531,7 @@ def _run_cases(cases: list[Case], results: Path, client: Client, total: int, pro
                 failed = {"status": "failed", "message": _error_text(future.exception()), "wall_time_s": 0.0}
                 outcomes = [failed] * len(group)
             for case, outcome in zip(group, outcomes, strict=True):
-                _write_row(results, case, outcome)
+                written[case.case_id] = _write_row(results, case, outcome)
                 counts[outcome["status"]] += 1
             bar.set_postfix_str(f"diverged {counts['diverged']}, failed {counts['failed']}", refresh=False)
             bar.update(len(group))
@@ -572,7 +582,7 @@ def execute(
     files = _row_files(results)
     done = set() if force else _finished(files)
     todo = [c for c in cases if c.case_id not in done]
-    elapsed = 0.0
+    elapsed, written = 0.0, {}
     if todo:
         (folder / SUMMARY).unlink(missing_ok=True)  # an interrupted rerun must not look complete
         if scheduler is None:
@@ -583,8 +593,8 @@ def execute(
             for case in todo:  # old rows (failed, or forced) go once the cluster is reachable
                 if case.case_id in files:
                     files[case.case_id].unlink()
-            elapsed = _run_cases(todo, results, client, len(cases), progress)
-    table = _rows(results, cases, sweep.columns)
+            elapsed = _run_cases(todo, results, client, len(cases), progress, written)
+    table = _rows(results, cases, sweep.columns, written)
     with writing(folder):
         write_summary(table, sweep, folder / SUMMARY)
     return SweepRun(table, len(todo), len(cases) - len(todo), elapsed, folder)

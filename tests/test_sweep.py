@@ -229,8 +229,10 @@ def test_diverged_cases_are_recorded_and_bad_values_refused_up_front(cluster: st
     assert all(m.startswith("diverged at") for m in run.table["message"].iloc[1:])
     assert run.table["tracking_error_rms.m1"].notna().all()
     assert "did not finish ok" in (out / "summary.html").read_text()
+    pd.testing.assert_frame_equal(run.table, sweep.load_results(out))  # the rows kept = the files
     again = sweep.execute(spec, out, scheduler=cluster, progress=False)
     assert (again.ran, again.skipped) == (0, 3) and len(again.table) == 3
+    pd.testing.assert_frame_equal(again.table, run.table)
     bad = {"set": SHORT, "zip": {"plant.friction.smoothing": [0.05, -1.0]}}
     with pytest.raises(InputError, match="plant.friction.smoothing"):
         sweep.execute(bad, tmp_path / "bad", scheduler=cluster, progress=False)

@@ -29,7 +29,7 @@ import numpy as np
 from ddrobot import scenario as sc
 from ddrobot.simulation import build_plant, build_robot, build_servo, simulate
 
-__all__ = ["environment", "figure", "render", "run_bench"]
+__all__ = ["environment", "figure", "render", "run_bench", "sweep_figure"]
 
 IDEAL_ENCODER = {"sensor.counts_per_rev": 0, "sensor.noise_counts": 0.0}
 SCIPY = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-6, "sim.atol": 1e-8}
@@ -188,32 +188,52 @@ def _scipy_run(paper: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _sweep_figures(workers: int, single_rtf: float) -> dict[str, Any]:
-    """Each shipped sweep on an embedded cluster of ``workers``: its rate with the start-up and
-    the summary included and in the steady state, and each as an efficiency, the rate over
-    ``workers`` × the single run's real-time factor ``single_rtf`` (1: every core simulating as
-    fast as one run alone)."""
+SWEEPS = {"same_arm": "observer_filter_sweep.toml", "payload": "payload_sweep.toml"}  # experiments/
+
+
+def _sweep_figures(workers: int) -> dict[str, Any]:
+    """Each shipped sweep (:data:`SWEEPS`, :data:`SWEEP_REPEATS` repeats) in a fresh process, as
+    a user's ``ddrobot sweep`` starts: :func:`sweep_figure`."""
+    out: dict[str, Any] = {"workers": workers, "repeats": SWEEP_REPEATS}
+    for name, spec_file in SWEEPS.items():
+        out[name] = _child(_CHILD_SWEEP.format(spec=spec_file, workers=workers))
+    return out
+
+
+_CHILD_SWEEP = """
+import json
+from ddrobot import bench
+print(json.dumps(bench.sweep_figure({spec!r}, {workers})))
+"""
+
+
+def sweep_figure(spec_file: str, workers: int) -> dict[str, Any]:
+    """A shipped sweep on an embedded cluster of ``workers``, run in this process: its rate with
+    the start-up and the summary included and in the steady state, and each as an efficiency: the
+    rate over ``workers`` × the real-time factor of a single paper run measured here first (best
+    of 3; 1 = every worker simulating as fast as one run alone)."""
     from ddrobot.sweep import execute, load_spec
 
-    out: dict[str, Any] = {"workers": workers, "repeats": SWEEP_REPEATS}
-    experiments = sc.EXPERIMENTS
-    for name, spec_file in (("same_arm", "observer_filter_sweep.toml"), ("payload", "payload_sweep.toml")):
-        spec = dataclasses.replace(load_spec(experiments / spec_file), repeats=SWEEP_REPEATS)
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            run = execute(spec, tmp, workers=workers, progress=False)
-            wall = time.perf_counter() - t0
-        sim = float(run.table["sim_time_s"].sum())
-        out[name] = {
-            "spec": spec_file,
-            "cases": len(run.table),
-            "wall_time_s": figure(wall, "s"),
-            "sim_seconds_per_wall_second": figure(sim / wall, "s/s"),
-            "steady_sim_seconds_per_wall_second": figure(sim / run.elapsed_s, "s/s"),
-            "efficiency": figure(sim / wall / (workers * single_rtf), "1"),
-            "steady_efficiency": figure(sim / run.elapsed_s / (workers * single_rtf), "1"),
-        }
-    return out
+    paper = sc.load()
+    simulate(paper)  # the kernels loaded, the first run's set-up paid
+    single_rtf = _single_run(paper, quick=True)["real_time_factor"]["value"]
+    spec = dataclasses.replace(load_spec(sc.EXPERIMENTS / spec_file), repeats=SWEEP_REPEATS)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run = execute(spec, tmp, workers=workers, progress=False)
+        wall = time.perf_counter() - t0
+    sim = float(run.table["sim_time_s"].sum())
+    return {
+        "spec": spec_file,
+        "cases": len(run.table),
+        "single_run_real_time_factor": figure(single_rtf, "x"),
+        "wall_time_s": figure(wall, "s"),
+        "sim_seconds_per_wall_second": figure(sim / wall, "s/s"),
+        "steady_sim_seconds_per_wall_second": figure(sim / run.elapsed_s, "s/s"),
+        "efficiency": figure(sim / wall / (workers * single_rtf), "1"),
+        "steady_efficiency": figure(sim / run.elapsed_s / (workers * single_rtf), "1"),
+        "worker_peak_rss_mb": figure(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024, "MB"),
+    }
 
 
 def _scaling(paper: dict[str, Any]) -> dict[str, Any]:
@@ -279,7 +299,8 @@ TUNE_TRIALS = 12  # per variant: a short run of experiments/robust_tuning.toml
 
 def _tune_figures(workers: int) -> dict[str, Any]:
     """Trials per second of ``ddrobot tune`` on the shipped spec (its three variants, 18 plant
-    cases), start-up and outputs included, and in the steady state."""
+    cases), start-up and outputs included, and in the steady state. The bench runs it in a fresh
+    process (:data:`_CHILD_TUNE`), as a user's ``ddrobot tune`` starts, and as the baseline's."""
     from ddrobot.tune import execute
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -342,9 +363,9 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     process = _process_figures()
     out["first_compile_s"] = process.pop("first_compile_s")
     t0 = time.perf_counter()
-    out["sweep"] = _sweep_figures(workers, out["single_run"]["real_time_factor"]["value"])
+    out["sweep"] = _sweep_figures(workers)
     sweep_wall = time.perf_counter() - t0
-    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    children = max(out["sweep"][name]["worker_peak_rss_mb"]["value"] for name in SWEEPS)
     out["peak_rss_mb"] = {
         "single_run": process.pop("single_run_mb"),
         "sweep_worker": figure(children, "MB"),
@@ -353,7 +374,7 @@ def run_bench(quick: bool = False, workers: int = 2) -> dict[str, Any]:
     out["start_up"] = process
     out["reproduce"] = _reproduce_figures()
     out["sweep"]["bench_wall_s"] = figure(sweep_wall, "s")
-    out["tune"] = _tune_figures(workers)
+    out["tune"] = _child(_CHILD_TUNE.format(workers=workers))  # a fresh process, as the baseline's
     baseline = _tune_baseline(workers)
     if baseline is not None:
         kept = ("wall_time_s", "trials_per_second")

@@ -495,7 +495,7 @@ def _timeseries(
 
 
 COMPILE_NOTICE_S = 2.0  # s: a kernel load slower than this is a compile, and says so on stderr
-COMPILE_ESTIMATE_S = 60  # s: a first compile (an empty numba cache) on a 2-core machine
+COMPILE_ESTIMATE_S = 30  # s: a first compile (an empty numba cache): 20-25 s on a 2-core machine here
 
 
 def compile_kernels(announce: bool = True) -> float:

@@ -175,6 +175,18 @@ def test_the_same_spec_asks_the_same_trials_on_any_cluster(tmp_path: Path) -> No
     assert _trials_of(tmp_path / "scheduler") == expected
 
 
+def test_a_rerun_may_change_the_batch_but_not_the_spec(tmp_path: Path) -> None:
+    """tune.batch, like tune.trials, only changes how the rest of the study runs: a rerun with
+    another batch continues the study (spec.toml records the new batch)."""
+    spec = rigid_spec(2)
+    spec["tune"]["batch"] = 1
+    tune.execute(spec, tmp_path, in_process=True, progress=False)
+    spec["tune"].update(batch=3, trials=4)
+    run = tune.execute(spec, tmp_path, in_process=True, progress=False)
+    assert run.evaluated == 2 and len(study_trials(tmp_path)) == 4
+    assert load_spec(tmp_path / "spec.toml").batch == 3
+
+
 def test_another_spec_on_a_tuned_folder_needs_force(tmp_path: Path) -> None:
     tune.execute(rigid_spec(2), tmp_path, in_process=True, progress=False)
     other = rigid_spec(2)

@@ -481,7 +481,10 @@ def start_worker_server() -> str:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return "spawn"
     multiprocessing.get_context("forkserver").set_forkserver_preload([WORKER_PRELOAD])
-    forkserver.ensure_running()
+    try:
+        forkserver.ensure_running()
+    except OSError:  # no socket for the server (a read-only temporary directory, say): spawn then
+        return "spawn"
     return "forkserver"
 
 

@@ -1,28 +1,6 @@
 """Parameter sweeps on Dask: ``ddrobot sweep SPEC --out DIR`` and a notebook API (docs/results.md).
 
-Sweep spec (TOML)
------------------
-::
-
-    description = "what the sweep asks"       # optional, the summary's title
-    base = "paper_radial_move.toml"           # scenario file relative to the spec file, or an inline
-                                              # [base] table of scenario data; default: the paper's
-    repeats = 1                               # optional: n runs per point, sensor.seed = seed0 + i
-                                              # (seed0 = the base's sensor.seed)
-    [set]                                     # optional: fixed overrides applied to every case
-    "trajectory.settle_s" = 0.3
-    [grid]                                    # optional: cartesian product, one axis per key
-    "controller.feedback" = ["conventional", "model-correction"]
-    [zip]                                     # optional: parallel lists of equal length, one axis
-    "plant.payload.mass" = [0.0, 0.5, 1.0]    # that varies every key together (combined with
-    "plant.payload.inertia" = [0.0, 2.5e-3, 5e-3]   # [grid] by product)
-    [summary]                                 # optional: what summary.html shows
-    metrics = ["tracking_error_rms.m1"]       # table columns; the first one picks the best case
-    variants = ["controller.feedback"]        # axes drawn as separate lines/panels (default: the
-                                              # non-numeric axes); the rest are the plot's parameters
-
-Keys are scenario keys (experiments/paper_radial_move.toml). Every case is resolved and checked
-before anything runs.
+The spec (TOML) is :mod:`ddrobot.sweep_spec`'s.
 
 Output folder
 -------------
@@ -40,8 +18,6 @@ Workers receive plain data only: the resolved scenario and the URDF text, and re
 
 from __future__ import annotations
 
-import copy
-import itertools
 import json
 import math
 import os
@@ -56,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write, atomic_write_text, check_folder, writing
 from ddrobot.errors import ClusterLost, InputError
-from ddrobot.sweep_report import DEFAULT_METRICS
+from ddrobot.sweep_spec import DEFAULT_METRICS, Axis, Case, SweepSpec, base_scenario, load_spec, parse_spec
 from ddrobot.urdf_io import read_urdf_text
 
 if TYPE_CHECKING:
@@ -86,197 +62,10 @@ __all__ = [
 ]
 
 SPEC, RESULTS, SUMMARY = "spec.toml", "results", "summary.html"
-SPEC_KEYS = ("description", "base", "repeats", "set", "grid", "zip", "summary")
-SUMMARY_KEYS = ("metrics", "variants")
 FINISHED = ("ok", "diverged")  # statuses a rerun skips; "failed" cases are retried
 MODAL_METRICS = ("natural_frequencies_hz",)  # lists of modes, not of motors
 ROW_KEYS = ("case_id", "status", "message", "wall_time_s")
-SEED_KEY = "sensor.seed"
 CLOSE_TIMEOUT_S = 10  # s: how long shutting the embedded cluster down may take
-
-
-@dataclass(frozen=True)
-class Axis:
-    """One sweep dimension: a [grid] key, or the keys of [zip] varied together.
-
-    ``points[i]`` holds one value per key of ``keys``.
-    """
-
-    keys: tuple[str, ...]
-    points: tuple[tuple[Any, ...], ...]
-
-    @property
-    def name(self) -> str:
-        """The first key: the axis's column in plots."""
-        return self.keys[0]
-
-    @property
-    def numeric(self) -> bool:
-        """True when the axis's values (of its first key) are numbers: a plot parameter."""
-        return all(isinstance(p[0], int | float) and not isinstance(p[0], bool) for p in self.points)
-
-
-@dataclass(frozen=True)
-class Case:
-    """One run of a sweep: its id, its swept values (column → value) and its resolved scenario."""
-
-    case_id: str
-    params: dict[str, Any]
-    scenario: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class SweepSpec:
-    """A parsed sweep spec (see the module docstring for the TOML format)."""
-
-    base: dict[str, Any]
-    fixed: dict[str, Any]
-    axes: tuple[Axis, ...]
-    repeats: int = 1
-    metrics: tuple[str, ...] = DEFAULT_METRICS
-    variants: tuple[str, ...] = ()
-    description: str = ""
-
-    @property
-    def columns(self) -> list[str]:
-        """The swept scenario keys, in spec order (``sensor.seed`` too when repeats > 1)."""
-        keys = [k for axis in self.axes for k in axis.keys]
-        return keys + [SEED_KEY] if self.repeats > 1 else keys
-
-    @property
-    def parameter_axes(self) -> tuple[Axis, ...]:
-        """The axes plotted along x/y (the others are variants)."""
-        return tuple(a for a in self.axes if a.name not in self.variants)
-
-    def cases(self) -> list[Case]:
-        """Every case (grid × zip × repeats), resolved and checked; InputError on a bad value."""
-        seed0 = sc.get(sc.resolve(self.base, self.fixed), SEED_KEY)
-        cases: list[Case] = []
-        seen: dict[str, int] = {}
-        for combo in itertools.product(*(axis.points for axis in self.axes)):
-            overrides = dict(self.fixed)
-            for axis, point in zip(self.axes, combo, strict=True):
-                overrides.update(zip(axis.keys, point, strict=True))
-            for i in range(self.repeats):
-                if self.repeats > 1:
-                    overrides[SEED_KEY] = seed0 + i
-                scenario = sc.resolve(self.base, overrides)
-                case_id = sc.scenario_hash(scenario)
-                if case_id in seen:
-                    raise InputError(
-                        f"sweep: cases {seen[case_id] + 1} and {len(cases) + 1} are the same scenario "
-                        "(a value repeated in [grid] or [zip]?)"
-                    )
-                seen[case_id] = len(cases)
-                params = {k: _cell(sc.get(scenario, k)) for k in self.columns}
-                cases.append(Case(case_id, params, scenario))
-        return cases
-
-    def to_toml(self) -> str:
-        """The spec with its base inlined: a valid spec that gives the same case ids."""
-        import tomli_w
-
-        data: dict[str, Any] = {"description": self.description, "repeats": self.repeats, "base": self.base}
-        if self.fixed:
-            data["set"] = self.fixed
-        grid = {a.name: [p[0] for p in a.points] for a in self.axes if len(a.keys) == 1}
-        zipped = [a for a in self.axes if len(a.keys) > 1]
-        if grid:
-            data["grid"] = grid
-        if zipped:
-            data["zip"] = {k: [p[i] for p in zipped[0].points] for i, k in enumerate(zipped[0].keys)}
-        data["summary"] = {"metrics": list(self.metrics), "variants": list(self.variants)}
-        return tomli_w.dumps(data)
-
-
-def _cell(value: Any) -> Any:
-    """A table cell: scalars as they are, per-motor lists as JSON text."""
-    return json.dumps(value) if isinstance(value, list | dict) else value
-
-
-def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
-    table = data.get(name, {})
-    if not isinstance(table, dict):
-        raise InputError(f"sweep spec {name}: {table!r} is not allowed; it must be a table")
-    return table
-
-
-def _values(field: str, values: Any) -> list[Any]:
-    if not isinstance(values, list) or not values:
-        raise InputError(f"sweep spec {field}: {values!r} is not allowed; it must be a non-empty list")
-    return values
-
-
-def base_scenario(base: Any, base_dir: Path, field: str = "sweep spec base") -> dict[str, Any]:
-    """A spec's base scenario: None (the paper's), a scenario file name (relative to ``base_dir``) or
-    a table; InputError naming ``field`` otherwise."""
-    if base is None:
-        return sc.load()
-    if isinstance(base, str):
-        return sc.load(base_dir / base)
-    if isinstance(base, dict):
-        return sc.resolve(base, base_dir=base_dir)
-    raise InputError(f"{field}: {base!r} is not allowed; a scenario file name or a table")
-
-
-def parse_spec(data: dict[str, Any], base_dir: str | os.PathLike[str] = ".") -> SweepSpec:
-    """A sweep spec from its data (the parsed TOML); a relative ``base`` is read from ``base_dir``."""
-    unknown = sorted(set(data) - set(SPEC_KEYS))
-    if unknown:
-        raise InputError(f"sweep spec {unknown[0]}: unknown key; allowed: {', '.join(SPEC_KEYS)}")
-    fixed, grid, zipped = _table(data, "set"), _table(data, "grid"), _table(data, "zip")
-    axes = [Axis((k,), tuple((v,) for v in _values(f"grid.{k}", vs))) for k, vs in grid.items()]
-    if zipped:
-        lists = {k: _values(f"zip.{k}", vs) for k, vs in zipped.items()}
-        lengths = {k: len(vs) for k, vs in lists.items()}
-        if len(set(lengths.values())) > 1:
-            raise InputError(f"sweep spec zip: the lists must have equal lengths, got {lengths}")
-        axes.append(Axis(tuple(lists), tuple(zip(*lists.values(), strict=True))))
-    for section, keys in (("grid", grid), ("zip", zipped)):
-        for key in keys:
-            if key in fixed or (section == "zip" and key in grid):
-                raise InputError(f"sweep spec {section}.{key}: the key is also in [set] or [grid]; use one")
-    repeats = data.get("repeats", 1)
-    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-        raise InputError(f"sweep spec repeats: {repeats!r} is not allowed; a whole number ≥ 1")
-    if repeats > 1 and any(SEED_KEY in a.keys for a in axes):
-        raise InputError(f"sweep spec repeats: {SEED_KEY} is swept; repeats must be 1")
-    summary = _table(data, "summary")
-    bad = sorted(set(summary) - set(SUMMARY_KEYS))
-    if bad:
-        raise InputError(f"sweep spec summary.{bad[0]}: unknown key; allowed: {', '.join(SUMMARY_KEYS)}")
-    metrics = summary.get("metrics", list(DEFAULT_METRICS))
-    if not isinstance(metrics, list) or not metrics or not all(isinstance(m, str) for m in metrics):
-        raise InputError(f"sweep spec summary.metrics: {metrics!r} is not allowed; a list of metric names")
-    names = [a.name for a in axes]
-    variants = summary.get("variants", [a.name for a in axes if not a.numeric])
-    if not isinstance(variants, list) or any(v not in names for v in variants):
-        raise InputError(
-            f"sweep spec summary.variants: {variants!r} is not allowed; a list of swept keys "
-            f"({', '.join(names) or 'none swept'}; of [zip], its first key)"
-        )
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise InputError(f"sweep spec description: {description!r} is not allowed; it must be a string")
-    return SweepSpec(
-        base=base_scenario(data.get("base"), Path(base_dir)),
-        fixed=dict(fixed),
-        axes=tuple(axes),
-        repeats=repeats,
-        metrics=tuple(metrics),
-        variants=tuple(variants),
-        description=description,
-    )
-
-
-def load_spec(spec: str | os.PathLike[str] | dict[str, Any] | SweepSpec) -> SweepSpec:
-    """A sweep spec from a TOML file, a dict (paths relative to the working directory) or itself."""
-    if isinstance(spec, SweepSpec):
-        return spec
-    if isinstance(spec, dict):
-        return parse_spec(copy.deepcopy(spec))
-    path = Path(spec)
-    return parse_spec(sc.read_toml(path, "sweep spec"), path.parent)
 
 
 # ----------------------------------------------------------------------------------- one case (worker)

@@ -20,15 +20,14 @@ import pandas as pd
 from ddrobot.atomic import atomic_write_text
 from ddrobot.errors import InputError
 from ddrobot.html_page import fmt, page, table, text
+from ddrobot.sweep_spec import DEFAULT_METRICS
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-    from ddrobot.sweep import Axis, SweepSpec
+    from ddrobot.sweep_spec import Axis, SweepSpec
 
 VARIANT = "variant"  # the column holding each row's variant label
-# the summary's metrics when a spec names none (they then follow the robot: render_summary)
-DEFAULT_METRICS = ("tracking_error_rms.m1", "tracking_error_rms.m2", "wafer_error_peak_m")
 LOG_SPAN = 20.0  # a metric (or an axis) spanning more than this factor is drawn on a log scale
 PLATEAU_GAIN = 0.10  # a metric "stops improving" where each further step gains less than 10 %
 

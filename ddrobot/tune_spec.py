@@ -56,8 +56,8 @@ import numpy as np
 from controllers import FEEDBACK_VARIANTS
 from ddrobot import scenario as sc
 from ddrobot.errors import InputError
-from ddrobot.sweep import Case, base_scenario
-from ddrobot.sweep import parse_spec as parse_sweep_spec
+from ddrobot.sweep_spec import Case, base_scenario
+from ddrobot.sweep_spec import parse_spec as parse_sweep_spec
 
 if TYPE_CHECKING:
     import optuna

@@ -1,10 +1,18 @@
 """The closed loop of Fig. 2: trajectory → motion controller → plant → encoder → velocity estimators.
 
 The plant is integrated over each servo period with the torque held (zero-order hold); the
-controller sees only encoder readings. A diverging loop stops early and is reported. Two engines
-run the same loop: ``compiled`` (numba kernels, RK4 with substeps: the default) and ``python``
-(``ServoController.step`` + ``Plant.rhs`` under any :class:`~ddrobot.integrate.Stepper`
-method, scipy's adaptive integrators included: the reference).
+controller sees only encoder readings. A diverging loop stops early and is reported. Three engines
+run the same loop:
+
+- ``c``: the generated engine (:mod:`ddrobot.engine`), the plant and servo printed as C from the
+  symbolic model and the whole loop in C, RK4 with substeps (the default where a C compiler is);
+- ``numba`` (also called ``compiled``): the numba kernels of :mod:`ddrobot.kernels`, the same
+  loop (the default without a C compiler, announced once);
+- ``python``: ``ServoController.step`` + ``Plant.rhs`` under any
+  :class:`~ddrobot.integrate.Stepper` method, scipy's adaptive integrators included: the reference.
+
+``sim.substeps = "auto"`` takes the RK4 substeps from the plant's fastest eigenvalue
+(:mod:`ddrobot.engine.substeps`); a fixed number is checked against them before the run.
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ from controllers import (
 )
 from ddrobot import fast_loop as fl
 from ddrobot import kernels
+from ddrobot.engine import substeps as rk4_substeps
+from ddrobot.engine.build import NoCompiler
 from ddrobot.errors import InputError
 from ddrobot.fast_dynamics import UnsupportedModel
 from ddrobot.flex import FlexibleDrive, sides
@@ -234,15 +244,30 @@ def simulate(
     loop_args = {"plant": plant, "servo": servo, "encoder": encoder, "ref": command, "dt": dt,
                  "delay": c["delay_samples"], "rules": rules, "progress": progress}  # fmt: skip
     engine = "python" if in_c else choose_engine(sim)
-    if engine == "compiled":
+    generated = None
+    if engine == "c":
         try:
-            loop = run_compiled_loop(**loop_args, substeps=sim["substeps"])
+            generated = engine_loop(plant, servo, scenario)
+        except NoCompiler as exc:
+            if sim["engine"] == "c":
+                raise
+            _announce_fallback(str(exc))
+            engine = "numba"
         except UnsupportedModel:
-            if sim["engine"] == "compiled":
+            if sim["engine"] == "c":
+                raise
+            engine = "python"
+    choice = choose_substeps(sim, plant, dt, ref.theta[0], generated) if sim["integrator"] == "rk4" else None
+    substeps = choice.substeps if choice is not None else 1
+    if engine in ("c", "numba"):
+        try:
+            loop = run_compiled_loop(**loop_args, substeps=substeps, generated=generated)
+        except UnsupportedModel:
+            if sim["engine"] in ("numba", "compiled"):
                 raise
             engine = "python"
     if engine == "python":
-        stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"], sim["substeps"])
+        stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"], substeps)
         loop = _run_loop(**loop_args, stepper=stepper)
     log, n_done = loop.log, loop.ticks
     diverged_at, saturated_at = loop.diverged_at, loop.saturated_at
@@ -262,6 +287,7 @@ def simulate(
         "sim_time_s": sim_time,
         "move_time_s": move.duration,
         "engine": engine,
+        "substeps": None if choice is None else choice.as_metrics(),
         "rhs_evaluations_per_tick": loop.rhs_evaluations / max(n_done - 1, 1),
         "wall_time_s": time.perf_counter() - wall0,
     }
@@ -280,22 +306,88 @@ class StopRules:
     stop_on_saturation: bool = False
 
 
-ENGINES = ("auto", "compiled", "python")
+ENGINES = ("auto", "c", "numba", "compiled", "python")
 
 
 def choose_engine(sim: dict[str, Any]) -> str:
-    """``compiled`` or ``python`` for the ``sim`` table (``auto``: compiled for rk4)."""
+    """``c``, ``numba`` or ``python`` for the ``sim`` table (``auto``: c for rk4; ``compiled`` is
+    the numba engine's older name)."""
     engine, integrator = sim["engine"], sim["integrator"]
     if engine not in ENGINES:
         raise InputError(f"sim.engine: {engine!r} is not allowed; use one of {', '.join(ENGINES)}")
-    if engine == "compiled" and integrator != "rk4":
+    if engine in ("c", "numba", "compiled") and integrator != "rk4":
         raise InputError(
-            f"sim.engine: 'compiled' runs sim.integrator = 'rk4', not {integrator!r}; "
+            f"sim.engine: {engine!r} runs sim.integrator = 'rk4', not {integrator!r}; "
             "scipy's integrators run on the 'python' engine"
         )
     if engine == "auto":
-        return "compiled" if integrator == "rk4" else "python"
-    return engine
+        return "c" if integrator == "rk4" else "python"
+    return "numba" if engine == "compiled" else engine
+
+
+_FALLBACK_ANNOUNCED: list[str] = []
+
+
+def _announce_fallback(reason: str) -> None:
+    """Say once per process that the numba kernels run instead of the C engine, and why."""
+    if not _FALLBACK_ANNOUNCED:
+        import sys
+
+        _FALLBACK_ANNOUNCED.append(reason)
+        print(f"ddrobot: running on the numba kernels instead of the C engine ({reason})", file=sys.stderr,
+              flush=True)  # fmt: skip
+
+
+def engine_loop(plant: Plant, servo: ServoController, scenario: dict[str, Any]) -> Any:
+    """The generated C loop of this plant and servo (:func:`ddrobot.engine.loop.c_loop`), built
+    or taken from the cache; raises NoCompiler without a C compiler."""
+    from ddrobot.engine.loop import c_loop
+
+    robot = scenario["robot"]
+    label = robot.get("example") or str(robot.get("urdf") or "the bundled arm")
+    return c_loop(fl.plant_kernel(plant), fl.servo_kernel(servo, plant.n), plant.n_states, label)
+
+
+def choose_substeps(
+    sim: dict[str, Any], plant: Plant, dt: float, theta0: np.ndarray, generated: Any = None
+) -> rk4_substeps.Choice:
+    """The RK4 substeps of a run: ``sim.substeps`` = "auto" from the plant's eigenvalues at its
+    initial state, or the fixed number checked against them (InputError naming the mode or the
+    friction term it cannot integrate). ``generated`` (a C loop) evaluates the right-hand side
+    fast; else :meth:`Plant.rhs`."""
+    y0 = plant.initial_state(theta0)
+    zero = np.zeros(plant.n)
+    if generated is not None:
+        lam = rk4_substeps.eigenvalues(lambda y: generated.rhs(y, zero), y0)
+    else:
+        lam = rk4_substeps.eigenvalues(lambda y: plant.rhs(0.0, y, zero), y0)
+    if sim["substeps"] == "auto":
+        return rk4_substeps.choose(lam, dt)
+    return rk4_substeps.check(lam, dt, int(sim["substeps"]), _eigenvalue_namer(plant))
+
+
+def _eigenvalue_namer(plant: Plant) -> Any:
+    """A description of an eigenvalue: the friction term of the motor it belongs to (a real one
+    near −F_c / (ω_s J_rotor)), else the mode's frequency and damping."""
+    fr = plant.params.friction
+
+    def what(lam: complex) -> str:
+        if fr is not None and abs(lam.imag) <= 1e-9 * abs(lam):
+            coulomb = np.broadcast_to(fr.coulomb, (plant.n,))
+            slopes = (coulomb / fr.smoothing + fr.viscous) / plant.rotor_inertia
+            i = int(np.argmin(np.abs(np.log(np.abs(lam.real) / np.maximum(slopes, 1e-300)))))
+            if 0.5 <= abs(lam.real) / slopes[i] <= 2.0:
+                return (
+                    f"the Coulomb friction's smoothing on motor {i + 1} (plant.friction: slope "
+                    f"{coulomb[i]:g} N m / {fr.smoothing:g} rad/s over a rotor of "
+                    f"{plant.rotor_inertia[i]:.3g} kg m², λ = {lam.real:.4g} /s)"
+                )
+        wn = abs(lam)
+        if abs(lam.imag) > 1e-9 * wn:
+            return f"a mode at {wn / (2 * np.pi):.4g} Hz (damping {-lam.real / wn:.3g})"
+        return f"a real eigenvalue of {lam.real:.4g} /s"
+
+    return what
 
 
 @dataclass(frozen=True)
@@ -321,8 +413,11 @@ def run_compiled_loop(
     rules: StopRules,
     progress: bool,
     substeps: int,
+    generated: Any = None,
 ) -> LoopResult:
-    """The closed loop in compiled kernels (:mod:`ddrobot.fast_loop`), RK4 with ``substeps``."""
+    """The closed loop in compiled code, RK4 with ``substeps``: the generated C loop
+    (``generated``, from :func:`engine_loop`) or, without one, the numba kernels
+    (:mod:`ddrobot.fast_loop`)."""
     n, n_ticks = plant.n, len(ref.t)
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise InputError(f"sim.substeps: {substeps!r} is not allowed; a whole number ≥ 1")
@@ -347,8 +442,9 @@ def run_compiled_loop(
     stops = np.array([rules.max_velocity, rules.max_twist, float(rules.stop_on_saturation)])
     bar = _progress(n_ticks, progress)
     k, status, event = 0, kernels.CONTINUE, 0.0
+    run_ticks = kernels.run_ticks if generated is None else generated.run_ticks
     while status == kernels.CONTINUE:
-        done, status, event = kernels.run_ticks(
+        done, status, event = run_ticks(
             k, min(k + fl.CHUNK, n_ticks), dt, substeps, delay, servo.delay_samples, pk, sk, sensor, noise,
             refs, y, est, dob,
             signals, pending, stops, log, saturated,
@@ -524,7 +620,8 @@ def compile_kernels(announce: bool = True) -> float:
         timer.daemon = True
         timer.start()
     try:
-        simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0}))
+        simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0,
+                                        "sim.engine": "numba"}))  # fmt: skip
     finally:
         if timer is not None:
             timer.cancel()

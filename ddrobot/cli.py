@@ -437,6 +437,21 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_throughput(args: argparse.Namespace) -> int:
+    from ddrobot.throughput import ThroughputSpec, execute, report_lines
+
+    variants = tuple(v.strip() for v in args.variants.split(",")) if args.variants else None
+    families = tuple(f.strip() for f in args.families.split(",")) if args.families else None
+    fields = {"variants": variants, "families": families, "trials": args.trials,
+              "mode_range": args.mode_range, "seed": args.seed}  # fmt: skip
+    spec = ThroughputSpec(**{k: v for k, v in fields.items() if v is not None})
+    overrides = list(args.set or [])
+    data = execute(args.scenario, args.out, spec, overrides=overrides, progress=sys.stderr.isatty())
+    print(report_lines(data))
+    print(f"result              {args.out}")
+    return 0
+
+
 def _cmd_play(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
@@ -641,6 +656,22 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--trials", type=int, metavar="N", help="finished trials per variant (default: spec's)")
     tune.add_argument("--force", action="store_true", help="start over in a folder tuned with another spec")
     tune.set_defaults(func=_cmd_tune)
+
+    thr = sub.add_parser(
+        "throughput", help="the fastest move and settle that keeps the wafer (docs/throughput.md)"
+    )
+    thr.add_argument("scenario", nargs="?", help="scenario TOML (default: the paper's experiment)")
+    thr.add_argument("--out", required=True, help="output folder: throughput.json, <variant>.toml, plots")
+    thr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    thr.add_argument("--variants", help="comma-separated feedback variants (default: conventional, "
+                     "observer, model-correction, notch)")  # fmt: skip
+    thr.add_argument("--families", help="comma-separated profile families (default: minimum-jerk, "
+                     "ruckig, toppra)")  # fmt: skip
+    thr.add_argument("--trials", type=int, metavar="N", help="Optuna trials per variant and family (40)")
+    thr.add_argument("--mode-range", type=float, metavar="R",
+                     help="relative range of the mode the move must hold over (0.2: ±20 %%)")  # fmt: skip
+    thr.add_argument("--seed", type=int, help="Optuna's seed (default 0)")
+    thr.set_defaults(func=_cmd_throughput)
     return parser
 
 

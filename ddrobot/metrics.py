@@ -19,6 +19,9 @@ __all__ = [
     "MOVE_AND_SETTLE_BAND_M",
     "RIGID_BAND_HZ",
     "SETTLE_BAND_M",
+    "SLIP_MARGIN",
+    "THROUGHPUT_BAND_M",
+    "band_figures",
     "compute_metrics",
     "disturbance_response",
     "entry_time",
@@ -29,6 +32,9 @@ __all__ = [
 G = 9.80665  # m/s²
 SETTLE_BAND_M = 1e-4  # settling: the wafer stays within 0.1 mm of its target
 MOVE_AND_SETTLE_BAND_M = 50e-6  # move-and-settle: within ±50 µm
+# metrics.settle_band_m's default: the band of band_move_and_settle_time_s (throughput, issue 30)
+THROUGHPUT_BAND_M = 10e-6
+SLIP_MARGIN = 0.02  # metrics.slip_margin's default: the wafer may use (1 - 0.02) μ g
 ESTIMATES = VELOCITY_ESTIMATES  # the velocity estimates' names (controllers.velocity)
 # The rigid-body ("dominant dynamics", paper eq. 7) part of the rotor velocity: zero-phase 4th-order
 # Butterworth at 100 Hz, above the 8 Hz loop and 40 Hz observer, below the motor-side resonances
@@ -142,42 +148,108 @@ def _reference_acceleration(log: dict[str, np.ndarray]) -> float | None:
 
 
 def position_figures(
-    t: np.ndarray, error: np.ndarray, distance: np.ndarray, move_end_s: float, names: dict[str, str]
+    t: np.ndarray,
+    error: np.ndarray,
+    distance: np.ndarray,
+    move_end_s: float,
+    names: dict[str, str],
+    settle_band_m: float = THROUGHPUT_BAND_M,
 ) -> dict[str, Any]:
     """Figures of a point's path (m): its error to the reference and its distance to the target,
     under the metric names ``names`` gives for error_peak, error_rms, settling, residual,
-    move_and_settle, post_rms and post_peak."""
+    move_and_settle, band_move_and_settle, post_rms and post_peak.
+
+    ``residual`` is the amplitude of the residual vibration: the largest distance to the target
+    after the move ends (t > ``move_end_s``), whatever the band; None if the run ends with the move.
+    ``band_move_and_settle`` is the time from the start until the distance stays within
+    ``settle_band_m`` (m) to the end of the run; None if it never does.
+    """
     settle = entry_time(t, distance, SETTLE_BAND_M, move_end_s)
-    residual = None
-    if settle is not None:
-        after = distance[t >= settle]
-        residual = float(np.max(after) - np.min(after))
+    after_end = distance[t > move_end_s]
     after_move = distance[t >= move_end_s]
     values = {
         "error_peak": float(np.max(error)),
         "error_rms": float(np.sqrt(np.mean(error**2))),
         "settling": None if settle is None else settle - move_end_s,
-        "residual": residual,
+        "residual": float(np.max(after_end)) if len(after_end) else None,
         "move_and_settle": entry_time(t, distance, MOVE_AND_SETTLE_BAND_M, float(t[0])),
+        "band_move_and_settle": entry_time(t, distance, settle_band_m, float(t[0])),
         "post_rms": float(np.sqrt(np.mean(after_move**2))) if len(after_move) else None,
         "post_peak": float(np.max(after_move)) if len(after_move) else None,
     }
     return {names[k]: v for k, v in values.items()}
 
 
+def band_figures(
+    t: np.ndarray,
+    distance: np.ndarray,
+    acceleration: np.ndarray | None,
+    wafer_friction: float,
+    settle_band_m: float = THROUGHPUT_BAND_M,
+    slip_margin: float = SLIP_MARGIN,
+    prefix: str = "",
+) -> dict[str, Any]:
+    """The throughput figures of one point (issue 30): move-and-settle into a band and the slip margin.
+
+    Parameters
+    ----------
+    t : (N,) array
+        Times, s (the move starts at ``t[0]``).
+    distance : (N,) array
+        Distance of the wafer (or tool) to its target, m.
+    acceleration : (N,) array or None
+        Magnitude of the wafer's actual acceleration, m/s² (None: no wafer, no slip figures).
+    wafer_friction : float
+        μ between wafer and end effector.
+    settle_band_m : float
+        The band, m (> 0).
+    slip_margin : float
+        The required margin below μ g, a fraction in [0, 1).
+    prefix : str
+        Put before the names (``"tool_"`` for the tool frame).
+
+    Returns
+    -------
+    dict
+        ``settle_band_m`` (m), ``<prefix>band_move_and_settle_time_s`` (s; None if never) and, with
+        an acceleration, ``slip_margin_required`` (1), ``wafer_acceleration_allowed`` ((1 − margin) μ g,
+        m/s²) and ``slip_margin_ok`` (the peak acceleration is at most that).
+    """
+    out: dict[str, Any] = {
+        "settle_band_m": float(settle_band_m),
+        f"{prefix}band_move_and_settle_time_s": entry_time(t, distance, settle_band_m, float(t[0])),
+    }
+    if acceleration is not None:
+        allowed = (1.0 - slip_margin) * wafer_friction * G
+        out |= {
+            "slip_margin_required": float(slip_margin),
+            "wafer_acceleration_allowed": allowed,
+            "slip_margin_ok": bool(float(np.max(acceleration)) <= allowed),
+        }
+    return out
+
+
 WAFER_NAMES = {
     "error_peak": "wafer_error_peak_m", "error_rms": "wafer_error_rms_m", "settling": "settling_time_s",
     "residual": "residual_vibration_m", "move_and_settle": "move_and_settle_time_s",
+    "band_move_and_settle": "band_move_and_settle_time_s",
     "post_rms": "post_move_wafer_distance_rms_m", "post_peak": "post_move_wafer_distance_peak_m",
 }  # fmt: skip
 TOOL_NAMES = {
     "error_peak": "tool_error_peak_m", "error_rms": "tool_error_rms_m", "settling": "tool_settling_time_s",
     "residual": "tool_residual_vibration_m", "move_and_settle": "tool_move_and_settle_time_s",
+    "band_move_and_settle": "tool_band_move_and_settle_time_s",
     "post_rms": "post_move_tool_distance_rms_m", "post_peak": "post_move_tool_distance_peak_m",
 }  # fmt: skip
 
 
-def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_friction: float) -> dict[str, Any]:
+def compute_metrics(
+    log: dict[str, np.ndarray],
+    move_end_s: float,
+    wafer_friction: float,
+    settle_band_m: float = THROUGHPUT_BAND_M,
+    slip_margin: float = SLIP_MARGIN,
+) -> dict[str, Any]:
     """Metrics from a run's log (arrays over ticks; per-motor arrays of shape (N, n)).
 
     Parameters
@@ -194,6 +266,10 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
         End of the commanded move, s.
     wafer_friction : float
         Friction coefficient μ between wafer and end effector.
+    settle_band_m : float
+        The band of ``band_move_and_settle_time_s`` (``metrics.settle_band_m``), m.
+    slip_margin : float
+        The margin below μ g that ``slip_margin_ok`` requires (``metrics.slip_margin``), a fraction.
     """
     t = log["t"]
     err = log.get("theta_ref_rotor", log["theta_ref"]) - log["theta_rotor"]  # what the encoder loop tracks
@@ -210,17 +286,25 @@ def compute_metrics(log: dict[str, np.ndarray], move_end_s: float, wafer_frictio
         peak_acc = float(np.max(log["wafer_acc"]))
         limit = wafer_friction * G
         wafer = {
-            **position_figures(t, log["wafer_error"], log["wafer_distance"], move_end_s, WAFER_NAMES),
+            **position_figures(
+                t, log["wafer_error"], log["wafer_distance"], move_end_s, WAFER_NAMES, settle_band_m
+            ),
             "peak_wafer_acceleration": peak_acc,
             "wafer_acceleration_limit": limit,
             "wafer_slip": bool(peak_acc > limit),
             "slip_margin_mps2": limit - peak_acc,
             "slip_margin_ratio": (limit - peak_acc) / limit if limit > 0 else None,
             "reference_wafer_acceleration_peak": _reference_acceleration(log),
+            **band_figures(
+                t, log["wafer_distance"], log["wafer_acc"], wafer_friction, settle_band_m, slip_margin
+            ),
         }
     tool = {}
     if "tool_error" in log:
-        tool = position_figures(t, log["tool_error"], log["tool_distance"], move_end_s, TOOL_NAMES)
+        tool = position_figures(
+            t, log["tool_error"], log["tool_distance"], move_end_s, TOOL_NAMES, settle_band_m
+        )
+        tool["settle_band_m"] = float(settle_band_m)
     extra: dict[str, Any] = {}
     if "theta_link" in log:
         link_err = log["theta_ref"] - log["theta_link"]

@@ -2,8 +2,10 @@
 
 A move scales a profile by its length (:mod:`ddrobot.trajectory` for the wafer arm's moves,
 :mod:`ddrobot.moves` for joint moves, :mod:`ddrobot.cartesian` for straight lines of the tool).
-Minimum jerk (a quintic of t/T) or an s-curve of limited velocity, acceleration and jerk; both are
-evaluated exactly with their derivatives.
+Minimum jerk (a quintic of t/T), an s-curve of limited velocity, acceleration and jerk, Ruckig's
+time-optimal jerk-limited profile, a piecewise-constant acceleration (the time-optimal path
+parameterization of :mod:`ddrobot.toppra_path`), and any of them input-shaped
+(:mod:`ddrobot.shaping`); all are evaluated exactly with their derivatives.
 """
 
 from __future__ import annotations
@@ -17,9 +19,18 @@ import numpy as np
 
 from ddrobot.errors import InputError
 
-__all__ = ["PROFILES", "MinimumJerk", "Profile", "ProfileSample", "SCurve"]
+__all__ = [
+    "PROFILES",
+    "MinimumJerk",
+    "PiecewiseAcceleration",
+    "Profile",
+    "ProfileSample",
+    "RuckigProfile",
+    "SCurve",
+    "Shaped",
+]
 
-PROFILES = ("minimum-jerk", "s-curve")
+PROFILES = ("minimum-jerk", "s-curve", "ruckig", "toppra")
 
 
 def _number(name: str, value: Any, unit: str, positive: bool = False) -> float:
@@ -166,18 +177,155 @@ class SCurve:
 
     def evaluate(self, t: np.ndarray) -> ProfileSample:
         """s, ṡ, s̈ and jerk (normalized by ``distance``) at times ``t`` (s); at rest outside [0, T]."""
+        return _piecewise_cubic(self._knots, self._jerks, self._states, self.distance, t)
+
+
+def _piecewise_cubic(
+    knots: np.ndarray, jerks: np.ndarray, states: np.ndarray, distance: float, t: np.ndarray
+) -> ProfileSample:
+    """A rest-to-rest move of constant jerk ``jerks[k]`` on each [knots[k], knots[k+1]), starting each
+    segment at ``states[k]`` = (x, v, a), normalized by ``distance``: 0 before, 1 after, exactly."""
+    t = np.asarray(t, dtype=float)
+    k = _segment(knots, t)
+    dt = t - knots[k]
+    x0, v0, a0 = states[k].T
+    j = jerks[k]
+    duration = knots[-1]
+    moving = (t >= 0) & (t < duration)
+    scale = np.where(moving, 1.0 / distance, 0.0)
+    return ProfileSample(
+        position=np.where(t < duration, scale * (x0 + v0 * dt + a0 * dt**2 / 2 + j * dt**3 / 6), 1.0),
+        velocity=scale * (v0 + a0 * dt + j * dt**2 / 2),
+        acceleration=scale * (a0 + j * dt),
+        jerk=scale * j,
+    )
+
+
+@dataclass(frozen=True)
+class RuckigProfile:
+    """Ruckig's time-optimal jerk-limited rest-to-rest profile over ``distance`` (one degree of freedom).
+
+    Ruckig (Berscheid and Kröger, 2021) gives the fastest move under the limits; from rest to rest
+    it is the 7-segment profile of :class:`SCurve` (the test compares the two and the bang-bang
+    bound), computed by the standard online trajectory generator. The segments Ruckig returns are
+    evaluated exactly. Units as :class:`SCurve`.
+
+    Parameters
+    ----------
+    distance : float
+        Length of the move (> 0).
+    v_max, a_max, j_max : float
+        Peak velocity, acceleration and jerk (> 0).
+    """
+
+    distance: float
+    v_max: float
+    a_max: float
+    j_max: float
+    duration: float = field(init=False)
+    _knots: np.ndarray = field(init=False, repr=False, compare=False)
+    _jerks: np.ndarray = field(init=False, repr=False, compare=False)
+    _states: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+        units = {"distance": "m or rad", "v_max": "m/s or rad/s", "a_max": "m/s² or rad/s²",
+                 "j_max": "m/s³ or rad/s³"}  # fmt: skip
+        for name, unit in units.items():
+            value = _number(f"ruckig {name}", getattr(self, name), unit, positive=True)
+            object.__setattr__(self, name, value)
+        inp = InputParameter(1)
+        inp.current_position, inp.target_position = [0.0], [self.distance]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [self.v_max], [self.a_max], [self.j_max]
+        trajectory = Trajectory(1)
+        result = Ruckig(1).calculate(inp, trajectory)
+        if result != Result.Working:
+            raise InputError(f"ruckig: no trajectory for these limits ({result})")
+        phase = trajectory.profiles[0][0]
+        durations = np.maximum(np.asarray(phase.t, dtype=float), 0.0)
+        states = np.column_stack([phase.p[:7], phase.v[:7], phase.a[:7]])
+        knots = np.concatenate([[0.0], np.cumsum(durations)])
+        object.__setattr__(self, "duration", float(knots[-1]))
+        object.__setattr__(self, "_knots", knots)
+        object.__setattr__(self, "_jerks", np.asarray(phase.j, dtype=float))
+        object.__setattr__(self, "_states", states)
+
+    def evaluate(self, t: np.ndarray) -> ProfileSample:
+        """s, ṡ, s̈ and jerk (normalized by ``distance``) at times ``t`` (s); at rest outside [0, T]."""
+        return _piecewise_cubic(self._knots, self._jerks, self._states, self.distance, t)
+
+
+@dataclass(frozen=True)
+class PiecewiseAcceleration:
+    """A normalized profile of constant s̈ between ``knots`` (s), from rest at s = 0 to rest at s = 1.
+
+    ``accelerations[k]`` (1/s²) holds on [knots[k], knots[k+1]); position and velocity follow by
+    integration. The jerk is zero inside the segments (its impulses at the knots are not
+    represented). The form of a time-optimal path parameterization (TOPP-RA: ṡ² linear in s on each
+    grid interval). Scale-free (``distance`` None).
+    """
+
+    knots: tuple[float, ...]
+    accelerations: tuple[float, ...]
+    duration: float = field(init=False)
+    _states: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        knots, acc = np.asarray(self.knots, dtype=float), np.asarray(self.accelerations, dtype=float)
+        if knots.ndim != 1 or len(knots) != len(acc) + 1 or len(acc) < 1 or np.any(np.diff(knots) < 0):
+            raise InputError("piecewise profile: knots must be increasing, one more than accelerations")
+        dt = np.diff(knots)
+        v = np.concatenate([[0.0], np.cumsum(acc * dt)])
+        x = np.concatenate([[0.0], np.cumsum(v[:-1] * dt + acc * dt**2 / 2)])
+        object.__setattr__(self, "duration", float(knots[-1] - knots[0]))
+        object.__setattr__(self, "_states", np.column_stack([x[:-1], v[:-1], acc]))
+        object.__setattr__(self, "knots", tuple(float(k - knots[0]) for k in knots))
+
+    @property
+    def distance(self) -> None:
+        """None: the profile is normalized."""
+        return None
+
+    @property
+    def end_state(self) -> tuple[float, float]:
+        """s and ṡ (1/s) the integration reaches at the end: (1, 0) up to the planner's tolerance."""
+        x0, v0, a = self._states[-1]
+        dt = self.knots[-1] - self.knots[-2]
+        return float(x0 + v0 * dt + a * dt**2 / 2), float(v0 + a * dt)
+
+    def evaluate(self, t: np.ndarray) -> ProfileSample:
+        """s, ṡ, s̈ (and zero jerk) at times ``t`` (s); 0 before the start, 1 after the end."""
         t = np.asarray(t, dtype=float)
-        k = _segment(self._knots, t)
-        dt = t - self._knots[k]
-        x0, v0, a0 = self._states[k].T
-        j = self._jerks[k]
-        moving = (t >= 0) & (t < self.duration)
-        scale = np.where(moving, 1.0 / self.distance, 0.0)
-        return ProfileSample(
-            position=np.where(
-                t < self.duration, scale * (x0 + v0 * dt + a0 * dt**2 / 2 + j * dt**3 / 6), 1.0
-            ),
-            velocity=scale * (v0 + a0 * dt + j * dt**2 / 2),
-            acceleration=scale * (a0 + j * dt),
-            jerk=scale * j,
-        )
+        knots = np.asarray(self.knots)
+        out = _piecewise_cubic(knots, np.zeros(len(knots) - 1), self._states, 1.0, t)
+        return out._replace(position=np.where(t < self.duration, out.position, 1.0))
+
+
+@dataclass(frozen=True)
+class Shaped:
+    """``base`` convolved with an input shaper's impulses (:class:`ddrobot.shaping.Shaper`).
+
+    s(t) = Σᵢ Aᵢ s_base(t − tᵢ): it lasts the base's duration plus the last impulse's time, keeps
+    the base's distance (an s-curve's limits still hold: Σ Aᵢ = 1, Aᵢ ≥ 0) and is evaluated exactly.
+    """
+
+    base: Profile
+    amplitudes: tuple[float, ...]
+    times: tuple[float, ...]
+
+    @property
+    def duration(self) -> float:
+        """s."""
+        return float(self.base.duration + self.times[-1])
+
+    @property
+    def distance(self) -> float | None:
+        """The base's distance."""
+        return self.base.distance
+
+    def evaluate(self, t: np.ndarray) -> ProfileSample:
+        """s and its derivatives at times ``t`` (s): the weighted sum of the shifted base."""
+        t = np.asarray(t, dtype=float)
+        parts = [(a, self.base.evaluate(t - ti)) for a, ti in zip(self.amplitudes, self.times, strict=True)]
+        return ProfileSample(*(sum(a * getattr(p, f) for a, p in parts) for f in ProfileSample._fields))

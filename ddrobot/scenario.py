@@ -110,6 +110,9 @@ DEFAULTS: dict[str, Any] = {
         "duration_s": 1.0,
         "settle_s": 0.5,
     },
+    # the throughput figures (docs/results.md, docs/throughput.md): the band of
+    # band_move_and_settle_time_s (m) and the margin below μ g that slip_margin_ok asks (a fraction)
+    "metrics": {"settle_band_m": 10e-6, "slip_margin": 0.02},
     "sim": {
         "integrator": "rk4",  # fixed-step RK4; scipy's methods (e.g. "ode:dop853") are the references
         "substeps": 2,  # RK4 steps per servo period

@@ -27,7 +27,17 @@ import numpy as np
 
 from ddrobot.errors import InputError
 from ddrobot.kinematics import RadialArm, polar_motion
-from ddrobot.profiles import PROFILES, MinimumJerk, Profile, ProfileSample, SCurve, _number, _segment
+from ddrobot.profiles import (
+    PROFILES,
+    MinimumJerk,
+    Profile,
+    ProfileSample,
+    RuckigProfile,
+    SCurve,
+    Shaped,
+    _number,
+    _segment,
+)
 
 __all__ = [
     "DEFAULTS",
@@ -52,7 +62,8 @@ __all__ = [
 KINDS = ("radial", "rotational", "step", "sequence")
 STEP_KEYS = (
     "kind", "profile", "r_start", "r_end", "direction", "radius", "direction_start", "direction_end",
-    "duration_s", "v_max", "a_max", "j_max",
+    "duration_s", "v_max", "a_max", "j_max", "torque_limit", "shaper", "shaper_hz", "shaper_damping",
+    "shaper_vibration",
 )  # fmt: skip
 DWELL_KEY = "dwell_s"
 TRAJECTORY_KEYS = (*STEP_KEYS, "settle_s", "sequence")
@@ -63,8 +74,14 @@ DEFAULTS: dict[str, Any] = {
     "r_end": 0.7,
     "direction": 0.0,
     "duration_s": 1.0,
+    "torque_limit": 30.0,  # N m per motor: TOPP-RA's torque bound (the plant's default drive peak)
+    "shaper": "none",
+    "shaper_damping": 0.0,
+    "shaper_vibration": 0.05,
 }
-_PROFILE_KEYS = ("profile", "duration_s", "v_max", "a_max", "j_max")  # sequence steps inherit these
+SHAPING_KEYS = ("shaper", "shaper_hz", "shaper_damping", "shaper_vibration")
+# sequence steps inherit these
+_PROFILE_KEYS = ("profile", "duration_s", "v_max", "a_max", "j_max", "torque_limit", *SHAPING_KEYS)
 _POSE_TOLERANCE = 1e-9  # m or rad: how far a move may start from where the previous one ended
 
 
@@ -486,29 +503,87 @@ def _table(values: Any, name: str, allowed: tuple[str, ...]) -> Mapping[str, Any
     return values
 
 
-def _profile(table: _Table, distance: float, unit: str) -> Profile:
-    if table.choice("profile", PROFILES) == "minimum-jerk":
-        return MinimumJerk(table.number("duration_s", "s", positive=True))
-    limits = [
-        table.number(k, f"{unit}/s{p}", positive=True)
-        for k, p in (("v_max", ""), ("a_max", "²"), ("j_max", "³"))
-    ]
-    try:
-        return SCurve(distance, *limits)
-    except InputError as exc:
-        raise InputError(f"{table.name}: an s-curve needs a move of non-zero length ({exc})") from None
+def _profile(
+    table: _Table, distance: float, unit: str, line: tuple[float, float, float, float] | None = None
+) -> Profile:
+    """The profile the table describes, shaped if ``shaper`` is set. ``line`` = (r_start, r_end,
+    direction_start, direction_end) (m, rad): the wafer's path, which TOPP-RA needs (radial and
+    rotational moves only)."""
+    kind = table.choice("profile", PROFILES)
+    if kind == "minimum-jerk":
+        base: Profile = MinimumJerk(table.number("duration_s", "s", positive=True))
+    elif kind == "toppra":
+        base = _toppra(table, line)
+    else:
+        limits = [
+            table.number(k, f"{unit}/s{p}", positive=True)
+            for k, p in (("v_max", ""), ("a_max", "²"), ("j_max", "³"))
+        ]
+        try:
+            base = (SCurve if kind == "s-curve" else RuckigProfile)(distance, *limits)
+        except InputError as exc:
+            raise InputError(f"{table.name}: an {kind} needs a move of non-zero length ({exc})") from None
+    return _shaped(table, base)
+
+
+def _toppra(table: _Table, line: tuple[float, float, float, float] | None) -> Profile:
+    from ddrobot.toppra_path import plan
+
+    if line is None:
+        raise InputError(
+            f"{table.name}.profile: 'toppra' is not allowed for this move; radial and rotational moves only"
+        )
+    a_max = table.number("a_max", "m/s² (the wafer's acceleration)", positive=True)
+    name, limit = table.lookup("torque_limit")
+    limits = limit if isinstance(limit, list) else [limit] * 2
+    if len(limits) == 1:
+        limits = limits * 2
+    for value in limits:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not (math.isfinite(value) and value > 0)
+        ):
+            raise InputError(f"{name}: {limit!r} is not allowed; one number or two, each > 0 N m")
+    if len(limits) != 2:
+        raise InputError(f"{name}: {limit!r} is not allowed; one number or two (one per motor), each > 0 N m")
+    return plan(*line, a_max, tuple(float(v) for v in limits))
+
+
+def _shaped(table: _Table, base: Profile) -> Profile:
+    """``base`` convolved with the table's input shaper (:mod:`ddrobot.shaping`), or as it is."""
+    from ddrobot.shaping import SHAPERS, design
+
+    kind = table.choice("shaper", SHAPERS)
+    if kind == "none":
+        return base
+    frequency = table.number("shaper_hz", "Hz", positive=True)
+    damping_name, damping = table.lookup("shaper_damping")
+    damping = _number(damping_name, damping, "")
+    if not 0 <= damping < 1:
+        raise InputError(f"{damping_name}: {damping!r} is not allowed; ≥ 0 and < 1 (a damping ratio)")
+    vibration_name, vibration = table.lookup("shaper_vibration")
+    vibration = _number(vibration_name, vibration, "")
+    if not 0 < vibration < 1:
+        raise InputError(
+            f"{vibration_name}: {vibration!r} is not allowed; > 0 and < 1 (EI's tolerated vibration ratio)"
+        )
+    shaper = design(kind, frequency, damping, vibration)
+    return Shaped(base, shaper.amplitudes, shaper.times)
 
 
 def _radial(table: _Table) -> RadialMove:
     r_start, r_end = table.number("r_start", "m"), table.number("r_end", "m")
-    profile = _profile(table, abs(r_end - r_start), "m")
-    return RadialMove(r_start, r_end, table.number("direction", "rad"), profile)
+    direction = table.number("direction", "rad")
+    profile = _profile(table, abs(r_end - r_start), "m", (r_start, r_end, direction, direction))
+    return RadialMove(r_start, r_end, direction, profile)
 
 
 def _rotational(table: _Table) -> RotationalMove:
     d_start, d_end = table.number("direction_start", "rad"), table.number("direction_end", "rad")
-    profile = _profile(table, abs(d_end - d_start), "rad")
-    return RotationalMove(table.number("radius", "m"), d_start, d_end, profile)
+    radius = table.number("radius", "m")
+    profile = _profile(table, abs(d_end - d_start), "rad", (radius, radius, d_start, d_end))
+    return RotationalMove(radius, d_start, d_end, profile)
 
 
 def _step(table: _Table) -> StepMove:
@@ -549,9 +624,14 @@ def build_move(settings: Mapping[str, Any]) -> Move:
     """The move a scenario's ``trajectory`` table describes (experiments/paper_radial_move.toml).
 
     Keys: ``kind`` (radial, rotational, step, sequence; default radial), ``profile`` (minimum-jerk,
-    s-curve; default minimum-jerk), ``duration_s`` (s, default 1.0; minimum-jerk), ``v_max``,
-    ``a_max``, ``j_max`` (s-curve: m/s, m/s², m/s³ for radial moves, rad/s, rad/s², rad/s³ for
-    rotational ones; the duration follows from them), ``r_start``, ``r_end``, ``direction``
+    s-curve, ruckig, toppra; default minimum-jerk), ``duration_s`` (s, default 1.0; minimum-jerk),
+    ``v_max``, ``a_max``, ``j_max`` (s-curve and ruckig: m/s, m/s², m/s³ for radial moves, rad/s,
+    rad/s², rad/s³ for rotational ones; the duration follows from them; toppra: ``a_max`` is the
+    bound on the wafer's acceleration, m/s², with ``torque_limit``, N m, one number or one per
+    motor, default 30: :mod:`ddrobot.toppra_path`), ``shaper`` (none, zv, zvd, ei; default none)
+    with ``shaper_hz`` (Hz, the mode), ``shaper_damping`` (its damping ratio, default 0) and
+    ``shaper_vibration`` (EI's tolerated vibration, default 0.05): :mod:`ddrobot.shaping`,
+    ``r_start``, ``r_end``, ``direction``
     (radial: m, m, rad; default 0.2, 0.7, 0), ``radius``, ``direction_start``, ``direction_end``
     (rotational: m, rad, rad; required; a step: :class:`StepMove`, r_start, r_end, direction),
     ``sequence`` (a list of step tables) and ``settle_s``
@@ -560,7 +640,8 @@ def build_move(settings: Mapping[str, Any]) -> Move:
 
     A sequence starts at ``r_start`` along ``direction``. Each step is ``{dwell_s = x}`` or a table
     with ``kind`` (radial, rotational) and that kind's keys; it inherits ``profile``,
-    ``duration_s`` and the s-curve limits from the trajectory table, and its start keys
+    ``duration_s``, the s-curve limits, ``torque_limit`` and the shaper keys from the trajectory
+    table, and its start keys
     (``r_start``, ``direction``, ``radius``, ``direction_start``) default to where the previous
     step ended (given explicitly, they must match it). Its end key (``r_end``, ``direction_end``)
     is required.

@@ -123,33 +123,48 @@ def test_settling_time_of_an_exponential_decay():
     assert m["settling_time_s"] == pytest.approx(np.ceil(round(exact / DT, 9)) * DT, abs=1e-12)
     exact_ms = move_end + tau * np.log(d0 / MOVE_AND_SETTLE_BAND_M)  # from t = 0 (inside the move)
     assert exact_ms <= m["move_and_settle_time_s"] < exact_ms + DT + 1e-12
-    # residual vibration: the peak-to-peak distance once settled = d(t_settle) - d(t_end)
-    t_s = move_end + m["settling_time_s"]
-    residual = d0 * (np.exp(-(t_s - move_end) / tau) - np.exp(-(T[-1] - move_end) / tau))
-    assert m["residual_vibration_m"] == pytest.approx(residual, rel=1e-9)
+    # the throughput band (metrics.settle_band_m, default 10 µm), and another one given
+    exact_band = move_end + tau * np.log(d0 / 10e-6)
+    assert m["settle_band_m"] == 10e-6
+    assert exact_band <= m["band_move_and_settle_time_s"] < exact_band + DT + 1e-12
+    wide = compute_metrics(base_log(wafer_distance=distance), move_end_s=move_end, wafer_friction=0.3,
+                           settle_band_m=1e-4)  # fmt: skip
+    exact_wide = move_end + tau * np.log(d0 / 1e-4)
+    assert exact_wide <= wide["band_move_and_settle_time_s"] < exact_wide + DT + 1e-12
+    # residual vibration (issue 30): the largest distance after the move ends, whatever the band:
+    # the first sample after t = 0.5 s, d0 e^{-DT/τ}
+    assert m["residual_vibration_m"] == pytest.approx(d0 * np.exp(-DT / tau), rel=1e-9)
 
 
-def test_residual_vibration_is_peak_to_peak_of_an_oscillation_inside_the_band():
+def test_residual_vibration_is_the_amplitude_after_the_move_whatever_the_band():
+    # (issue 30 changed the definition: it was the peak-to-peak once inside 0.1 mm, bounded by that
+    # band by construction; now the amplitude of the distance after the move ends)
     t_a = 0.8
     wobble = 60e-6 + 20e-6 * np.sin(2 * np.pi * 50 * (T - t_a))  # 40–80 µm: inside 0.1 mm
     distance = np.where(T < t_a, 5e-3, wobble)
     m = compute_metrics(base_log(wafer_distance=distance), move_end_s=0.5, wafer_friction=0.3)
     assert m["settling_time_s"] == pytest.approx(t_a - 0.5, abs=1e-12)
-    assert m["residual_vibration_m"] == pytest.approx(40e-6, rel=1e-9)  # crest samples are hit
+    assert m["residual_vibration_m"] == pytest.approx(5e-3, rel=1e-12)  # outside every band
+    settled = compute_metrics(base_log(wafer_distance=np.where(T < 0.5, 5e-3, wobble)), move_end_s=0.5,
+                              wafer_friction=0.3)  # fmt: skip
+    assert settled["residual_vibration_m"] == pytest.approx(80e-6, rel=1e-9)  # the crest, not 40 µm
     # the 50 µm band is left again and again up to the end (last sample is 60 µm): never settles
     assert distance[-1] > MOVE_AND_SETTLE_BAND_M
     assert m["move_and_settle_time_s"] is None
+    assert m["band_move_and_settle_time_s"] is None
 
 
 def test_settled_before_the_move_ends_counts_zero_and_never_settling_is_none():
     m = compute_metrics(base_log(wafer_distance=np.full(N, 1e-5)), move_end_s=0.7, wafer_friction=0.3)
     assert m["settling_time_s"] == pytest.approx(0.0, abs=1e-12)  # t[700] - 0.7 up to round-off
     assert m["move_and_settle_time_s"] == 0.0
-    assert m["residual_vibration_m"] == 0.0
+    assert m["residual_vibration_m"] == pytest.approx(1e-5, rel=1e-12)  # the distance it keeps
     late = np.where(T < 1.9, 1e-5, 2e-4)  # leaves the band at the end
     m = compute_metrics(base_log(wafer_distance=late), move_end_s=0.7, wafer_friction=0.3)
-    assert m["settling_time_s"] is None and m["residual_vibration_m"] is None
+    assert m["settling_time_s"] is None and m["residual_vibration_m"] == pytest.approx(2e-4, rel=1e-12)
     assert m["move_and_settle_time_s"] is None
+    ends = compute_metrics(base_log(wafer_distance=late), move_end_s=T[-1], wafer_friction=0.3)
+    assert ends["residual_vibration_m"] is None  # no sample after the move
 
 
 @pytest.mark.parametrize(("peak", "mu", "slip"), [(2.5, 0.3, False), (3.0, 0.3, True), (3.0, 0.31, False)])
@@ -159,6 +174,19 @@ def test_wafer_slip_against_mu_g(peak, mu, slip):
     assert m["peak_wafer_acceleration"] == pytest.approx(peak, rel=1e-12)
     assert m["wafer_acceleration_limit"] == pytest.approx(mu * G, rel=1e-15)  # 0.3 g = 2.942 m/s²
     assert m["wafer_slip"] is slip
+    # the slip-margin requirement: peak ≤ (1 − margin) μ g, margin metrics.slip_margin (2 %)
+    assert m["wafer_acceleration_allowed"] == pytest.approx(0.98 * mu * G, rel=1e-15)
+    assert m["slip_margin_ok"] is (peak <= 0.98 * mu * G)
+    strict = compute_metrics(base_log(wafer_acc=acc), move_end_s=1.0, wafer_friction=mu, slip_margin=0.2)
+    assert strict["slip_margin_ok"] is (peak <= 0.8 * mu * G)
+
+
+def test_slip_margin_at_the_edge():
+    limit = 0.3 * G * 0.98
+    for peak, ok in ((limit * (1 - 1e-9), True), (limit * (1 + 1e-9), False)):
+        acc = np.where(np.arange(N) == 400, peak, 1.0)
+        m = compute_metrics(base_log(wafer_acc=acc), move_end_s=1.0, wafer_friction=0.3)
+        assert m["slip_margin_ok"] is ok and m["wafer_slip"] is False
 
 
 def test_saturation_fraction():

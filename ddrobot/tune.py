@@ -214,6 +214,8 @@ def evaluate_trial(
         record["objective"] = objective.of_case(metrics) if row["status"] == "ok" else None
         fractions = [v for k, v in metrics.items() if k.startswith("saturated_fraction.")]
         record["saturated_fraction"] = max(fractions) if fractions else None
+        peak, limit = metrics.get("peak_wafer_acceleration"), metrics.get("wafer_acceleration_limit")
+        record["acceleration_ratio"] = peak / limit if peak is not None and limit else None  # of μ g
         if row["status"] != "ok" and not failed:
             reason = "diverged" if row["status"] == "diverged" else "simulation_failed"
             failed = {"failed": reason, "failed_case": i, "message": row["message"]}
@@ -227,6 +229,14 @@ def evaluate_trial(
     if not failed:
         fields["objective"] = objective.combine(values)
         fields["worst_case"] = int(np.argmax(values))
+    if "slip_margin" in violations:
+        allowed = 1.0 - float(constraints.slip_margin or 0.0)
+        ratios = [r.get("acceleration_ratio") for r in records]
+        worst = _extreme(max, ratios)
+        violations["slip_margin"] = 0.0 if worst is None else (worst - allowed) / allowed
+        if worst is not None and worst > allowed and not failed:
+            case = int(np.argmax([v if v is not None else -np.inf for v in ratios]))
+            failed = {"failed": "slip_margin", "failed_case": case, "failed_value": worst}
     if "no_saturation" in violations:
         worst = _extreme(max, [r["saturated_fraction"] for r in records]) or 0.0
         violations["no_saturation"] = worst

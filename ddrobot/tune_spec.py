@@ -37,6 +37,9 @@ Tune spec (TOML)
     gain_margin_db = 6.0                      # optional: minimum gain margin, dB
     sensitivity_peak_db = 6.0                 # optional: maximum of |S| (Ms), dB
     no_saturation = true                      # optional: no torque is ever clipped (default false)
+    slip_margin = 0.02                        # optional: the wafer's peak acceleration ≤ (1 − 0.02) μ g
+                                              # in every case (the objective may be a move time:
+                                              # band_move_and_settle_time_s, docs/throughput.md)
 """
 
 from __future__ import annotations
@@ -94,13 +97,16 @@ RANGES: dict[str, tuple[float, float, str]] = {  # field: (lowest, highest, unit
     "constraints.phase_margin_deg": (0.0, 90.0, "degrees"),
     "constraints.gain_margin_db": (0.0, 60.0, "dB"),
     "constraints.sensitivity_peak_db": (0.0, 40.0, "dB"),  # sup |S| ≥ 1 (0 dB) for any stable loop
+    "constraints.slip_margin": (0.0, 0.5, "(a fraction of μ g)"),
 }
 OBJECTIVE_KEYS = ("metric", "aggregate")
 SAMPLERS = ("tpe", "cmaes")
 AGGREGATES = ("worst", "mean")
 # In the order they are checked; "runs" (analysis and simulations ran, none diverged, the objective
 # is defined) always applies.
-CONSTRAINT_NAMES = ("stable", "phase_margin_deg", "gain_margin_db", "sensitivity_peak_db", "no_saturation")
+CONSTRAINT_NAMES = (
+    "stable", "phase_margin_deg", "gain_margin_db", "sensitivity_peak_db", "no_saturation", "slip_margin",
+)  # fmt: skip
 LINEAR_CONSTRAINTS = CONSTRAINT_NAMES[:4]
 RUNS = "runs"
 FEEDBACK_KEY = "controller.feedback"
@@ -170,7 +176,8 @@ class Objective:
 class Constraints:
     """The linear and nonlinear requirements on every case (None or False: not required).
 
-    Units: degrees, dB. A loop whose response crosses 0 dB nowhere has no phase margin to fail;
+    Units: degrees, dB; ``slip_margin`` a fraction: every case's peak wafer acceleration at most
+    (1 − slip_margin) μ g. A loop whose response crosses 0 dB nowhere has no phase margin to fail;
     one that crosses -180° nowhere no gain margin.
     """
 
@@ -179,6 +186,7 @@ class Constraints:
     gain_margin_db: float | None = None
     sensitivity_peak_db: float | None = None
     no_saturation: bool = False
+    slip_margin: float | None = None
 
     @property
     def names(self) -> tuple[str, ...]:

@@ -339,8 +339,11 @@ def _studies_section(studies: dict[str, Any] | None) -> str:
         names = list(robust["variants"])
         cells = ", ".join(
             f"{html.escape(n)} {fmt(robust['variants'][n]['objective'], 1e3)}"
-            + (" (the paper protocol's tuning, C = 0)" if robust["variants"][n].get("from_paper_tuning")
-               else "")  # fmt: skip
+            + (
+                " (the paper protocol's tuning, C = 0)"
+                if robust["variants"][n].get("from_paper_tuning")
+                else ""
+            )  # fmt: skip
             for n in names
         )
         feasible = ", ".join(
@@ -559,10 +562,10 @@ def _estimator_section(est: dict[str, Any] | None, figure: str | None, folder: P
     )
 
 
-
 def _nonzero(value: float | list[float]) -> bool:
     """A per-motor override (one number for all, or a list) that is not all zero."""
     return any(value) if isinstance(value, list) else bool(value)
+
 
 def _load_section(load: dict[str, Any] | None, figure: str | None, folder: Path) -> str:
     if not load:
@@ -694,6 +697,52 @@ def _move_text(scenario: dict[str, Any]) -> str:
     return f"{what} in {tr['duration_s']:g} s ({tr['profile']}), then {tr['settle_s']:g} s of settling"
 
 
+def _throughput_headline(summary: dict[str, Any] | None) -> list[str]:
+    from ddrobot.throughput import throughput_headline
+
+    return throughput_headline(summary)
+
+
+def _throughput_section(summary: dict[str, Any] | None) -> str:
+    """Per controller: the shortest minimum-jerk move that does not slip and the fastest safe move of
+    the shipped ``ddrobot throughput`` search, both simulated by this run in the mode's range."""
+    if not summary:
+        return (
+            "<p>Not run (quick mode, another scenario, or no <code>experiments/throughput_result</code>).</p>"
+        )
+
+    def num(v: Any, digits: int = 3) -> str:
+        return "–" if v is None else f"{v:.{digits}f}"
+
+    rows = []
+    for variant, row in summary["variants"].items():
+        best = row["best"] or {}
+        profile = best.get("profile", {})
+        name = profile.get("profile", "–") + (f" + {profile['shaper']} at {profile['shaper_hz']:.3g} Hz"
+                                              if profile.get("shaper") else "")  # fmt: skip
+        rows.append(
+            f"<tr><td>{html.escape(variant)}</td><td>{num(row['baseline_duration_s'])}</td>"
+            f"<td>{num(row['baseline_move_and_settle_s'])}</td><td>{html.escape(name)}</td>"
+            f"<td>{num(best.get('move_time_s'))}</td><td>{num(best.get('move_and_settle_s'))}</td>"
+            f"<td>{num(best.get('peak_acceleration'))}</td><td>{num(best.get('ratio_to_baseline'))}</td>"
+            f"<td>{num(best.get('wafers_per_hour'), 0)}</td></tr>"
+        )
+    band = 1e6 * summary["settle_band_m"]
+    return (
+        f"<p>Move and settle: from the start of the move until the wafer stays within {band:g} µm of its "
+        f"target, the worst of the mode at {', '.join(f'{f:.3g}' for f in summary['mode_hz'])} Hz; safe: "
+        f"the wafer's actual peak acceleration ≤ {summary['allowed_acceleration']:.4f} m/s² ((1 − margin) "
+        f"μ g) in all of them. The baseline is the paper's minimum-jerk move, stretched by bisection until "
+        f"it does not slip; the best moves are those of <code>{html.escape(summary['source'])}</code> "
+        f"(<code>ddrobot throughput</code>), simulated again here. The move alone cannot be faster than "
+        f"{summary['floor_s']:.3f} s (bang-bang at the allowed acceleration). Wafers per hour: a "
+        "pick-and-place cycle of two such moves.</p>"
+        "<table><tr><th>feedback</th><th>minimum jerk, no slip [s]</th><th>its move and settle [s]</th>"
+        "<th>fastest safe move</th><th>move [s]</th><th>move and settle [s]</th><th>peak wafer acc. "
+        "[m/s²]</th><th>× baseline</th><th>wafers/h</th></tr>" + "".join(rows) + "</table>"
+    )
+
+
 def render(folder: Path) -> str:
     """The report's HTML for a reproduce folder (claims recomputed from its metrics.json)."""
     metrics = json.loads((folder / "metrics.json").read_text())
@@ -728,6 +777,7 @@ def render(folder: Path) -> str:
             f"<p>{html.escape(s)}</p>"
             for s in headline(claims, fair, metrics.get("robust_tuning"))
             + study_headline(metrics.get("studies") or {})
+            + _throughput_headline(metrics.get("throughput"))
         )
         + "</div>",
         f"<p>Scenario <code>{html.escape(metrics['scenario'])}</code>: {_move_text(scenario)}; "
@@ -794,6 +844,8 @@ def render(folder: Path) -> str:
         "<h2>Robustly tuned: each loop at its best tuning over a range of plants</h2>",
         _robust_section(metrics.get("robust_tuning"), fair, variants),
         _image(folder, fig["robust_tuning_pareto"]) if "robust_tuning_pareto" in fig else "",
+        "<h2>Throughput: the fastest move that keeps the wafer</h2>",
+        _throughput_section(metrics.get("throughput")),
         "<h2>What survives the review: protocols × readings of the interfering mode</h2>",
         _studies_section(metrics.get("studies")),
         "<h2>Scenario</h2>",

@@ -523,6 +523,12 @@ def _check_wafer_handler(base: dict[str, Any]) -> None:
         )
 
 
+def _throughput_headline(summary: dict[str, Any] | None) -> list[str]:
+    from ddrobot.throughput import throughput_headline
+
+    return throughput_headline(summary)
+
+
 def reproduce(
     out: str | Path = "out/paper",
     workers: int | None = None,
@@ -582,6 +588,11 @@ def reproduce(
     if paper:  # the shipped tuning of this combination, and the review's studies
         robust = robust_tuning_summary(sc.EXPERIMENTS / STUDY_TUNINGS[own])
         studies = study_summary(results, base, {"variants": variants, "fair": fair_result, "robust": robust})
+    throughput = None
+    if paper and not quick:  # issue 30: the shipped search's fastest safe moves, simulated here
+        from ddrobot.throughput import throughput_summary
+
+        throughput = throughput_summary(base)
     cutoff = base["controller"]["filter"]["cutoff_hz"]
     freqs = np.logspace(-0.5, np.log10(0.45 * base["controller"]["rate_hz"]), 300)
     response = estimator_response(base, freqs)
@@ -602,7 +613,10 @@ def reproduce(
         "combination": "/".join(own),
         "variants": variants,
         "claims": claims,
-        "headline": headline(claims, fair_result, robust) + study_headline(studies),
+        "headline": headline(claims, fair_result, robust)
+        + study_headline(studies)
+        + _throughput_headline(throughput),
+        "throughput": throughput,  # computed: the baseline and the shipped best moves, simulated now
         "studies": studies,
         "robustness": rows,
         "fair_comparison": fair_result,

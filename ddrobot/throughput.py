@@ -51,6 +51,8 @@ __all__ = [
     "evaluate",
     "execute",
     "read_throughput",
+    "throughput_headline",
+    "throughput_summary",
     "wafers_per_hour",
 ]
 
@@ -525,3 +527,76 @@ def report_lines(data: dict[str, Any]) -> str:
             + f", {best['wafers_per_hour']:.0f} wafers/h"
         )
     return "\n".join(lines)
+
+
+REPORTED = ("model-correction", "conventional", "notch")  # the reproduction's throughput rows
+TARGET_RATIO = 0.80  # issue 30: model correction's best move and settle ≤ 0.80 × the baseline's
+
+
+def throughput_summary(
+    base: dict[str, Any], folder: str | os.PathLike[str] = SHIPPED_RESULT, mode_range: float | None = None
+) -> dict[str, Any] | None:
+    """The reproduction's throughput rows, computed here: per controller of :data:`REPORTED` the
+    shortest minimum-jerk move that does not slip (bisection) and the fastest safe move a
+    ``ddrobot throughput`` search found (read from ``folder``), both simulated now in the three
+    plants of the mode's range; None if there is no result in ``folder``."""
+    try:
+        data = read_throughput(folder)
+    except InputError:
+        return None
+    rng = data["mode_range"] if mode_range is None else mode_range
+    cases = mode_cases(base, rng)
+    rows: dict[str, Any] = {}
+    for variant in REPORTED:
+        entry = data["variants"].get(variant)
+        reference = baseline(base, variant, cases)
+        row: dict[str, Any] = {
+            "baseline_duration_s": reference["duration_s"],
+            "baseline_move_and_settle_s": reference["move_and_settle_s"],
+            "baseline_peak_acceleration": reference["peak_acceleration"],
+            "best": None,
+        }
+        if entry is not None and entry["best"] is not None:
+            profile = entry["best"]["profile"]
+            final = evaluate(base, variant, profile, cases)
+            row["best"] = {
+                "profile": profile,
+                "move_time_s": final["move_time_s"],
+                "move_and_settle_s": final["move_and_settle_s"],
+                "peak_acceleration": final["peak_acceleration"],
+                "feasible": final["feasible"],
+                "wafers_per_hour": wafers_per_hour(final["move_and_settle_s"]),
+                "ratio_to_baseline": _ratio(final["move_and_settle_s"], reference["move_and_settle_s"]),
+                "by_family": entry["by_family"],
+            }
+        rows[variant] = row
+    return {
+        "source": str(folder),
+        "settle_band_m": base["metrics"]["settle_band_m"],
+        "allowed_acceleration": allowed_acceleration(base),
+        "mode_hz": [sc.resolve(base, c)["plant"]["flex"]["frequency_hz"] for c in cases],
+        "floor_s": bang_bang_floor(base),
+        "target_ratio": TARGET_RATIO,
+        "variants": rows,
+    }
+
+
+def throughput_headline(summary: dict[str, Any] | None) -> list[str]:
+    """The report's throughput sentence, from :func:`throughput_summary`'s numbers."""
+    if not summary or "model-correction" not in summary["variants"]:
+        return []
+    row = summary["variants"]["model-correction"]
+    best, ref = row["best"], row["baseline_move_and_settle_s"]
+    if best is None or best["move_and_settle_s"] is None or ref is None:
+        return ["Throughput: no safe move of model correction was found."]
+    ratio = best["ratio_to_baseline"]
+    met = "meets" if best["feasible"] and ratio <= summary["target_ratio"] else "misses"
+    return [
+        f"Throughput: model correction's fastest safe move ({best['profile']['profile']}, shaper "
+        f"{best['profile'].get('shaper', 'none')}) moves and settles into "
+        f"{1e6 * summary['settle_band_m']:g} µm in {best['move_and_settle_s']:.3f} s (worst of the mode at "
+        f"{', '.join(f'{f:.3g}' for f in summary['mode_hz'])} Hz), {ratio:.3f} × the {ref:.3f} s of the "
+        f"shortest minimum-jerk move that does not slip ({row['baseline_duration_s']:.3f} s long); it "
+        f"{met} the target of ≤ {summary['target_ratio']:.2f} ×; the bang-bang floor of the move alone is "
+        f"{summary['floor_s']:.3f} s."
+    ]

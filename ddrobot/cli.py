@@ -156,10 +156,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from ddrobot import scenario as sc
-    from ddrobot.export import write_export
+    from ddrobot.atomic import check_folder
+    from ddrobot.export import PRECISIONS, write_export
     from ddrobot.simulation import build_robot, build_servo
 
+    if args.precision not in PRECISIONS:  # argparse's choices say so too; a caller of main may not
+        raise InputError(
+            f"--precision: {args.precision!r} is not allowed; use one of {', '.join(PRECISIONS)}"
+        )
     scenario = sc.load(args.scenario, list(args.set or []))
+    check_folder(args.out)  # before the servo is built and traced, not after it
     servo = build_servo(scenario, build_robot(scenario, controller=True))
     folder = write_export(scenario, servo, args.out, args.precision)
     print(f"C servo ({args.precision}) in {folder}: ddr_servo.h, ddr_servo.c, README.md")
@@ -376,24 +382,23 @@ def _cmd_excite(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ddrobot import scenario as sc
-    from ddrobot.excite import design_excitation, write_excitation
+    from ddrobot.atomic import check_folder, writing
+    from ddrobot.excite import check_options, design_excitation, write_excitation
 
+    options = {
+        "harmonics": args.harmonics, "frequency_hz": args.frequency_hz, "periods": args.periods,
+        "torque_fraction": args.torque_fraction, "max_velocity": args.max_velocity,
+        "max_excursion": args.max_excursion, "flex_acceleration": args.flex_acceleration,
+        "maxiter": args.maxiter,
+    }  # fmt: skip
+    check_options(options)  # the flags first: they need no scenario
     scenario = sc.load(args.scenario, args.set or [])
-    for flag, value in (("--harmonics", args.harmonics), ("--periods", args.periods)):
-        if value < 1:
-            raise InputError(f"{flag}: {value} is not allowed; a whole number ≥ 1")
-    positive = (("--frequency-hz", args.frequency_hz), ("--max-velocity", args.max_velocity),
-                ("--torque-fraction", args.torque_fraction), ("--max-excursion", args.max_excursion))
-    for flag, value in positive:
-        if not value > 0:
-            raise InputError(f"{flag}: {value} is not allowed; > 0")
-    design = design_excitation(
-        scenario, harmonics=args.harmonics, frequency_hz=args.frequency_hz, periods=args.periods,
-        torque_fraction=args.torque_fraction, max_velocity=args.max_velocity,
-        max_excursion=args.max_excursion, flex_acceleration=args.flex_acceleration, maxiter=args.maxiter,
-    )  # fmt: skip
+    check_options(options, scenario)  # the run's length at the scenario's servo rate
+    check_folder(args.out)  # before the design, not after it
+    design = design_excitation(scenario, **options)
     source = args.scenario or str(sc.PAPER_SCENARIO)
-    paths = write_excitation(design, scenario, source, Path(args.out), args.set or [])
+    with writing(args.out):
+        paths = write_excitation(design, scenario, source, Path(args.out), args.set or [])
     print(f"excitation: {design.move.duration:g} s ({design.move.fourier_duration:g} s Fourier, "
           f"{len(design.move.flex_motors)} multisine segments), base-regressor condition number "
           f"{design.condition:.4g} (columns normalized; {design.condition_raw:.4g} raw), peak torque "
@@ -404,12 +409,20 @@ def _cmd_excite(args: argparse.Namespace) -> int:
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
-    from ddrobot.identify import identify_to_folder
+    from ddrobot.atomic import check_folder, writing
+    from ddrobot.identify import check_options, identify_to_folder
 
-    options = {"cutoff_hz": args.cutoff_hz, "min_speed": args.min_speed, "ripple": not args.no_ripple}
-    if args.coulomb_smoothing is not None:
-        options["coulomb_smoothing"] = args.coulomb_smoothing
-    info = identify_to_folder(args.log, args.out, args.scenario, tuple(args.set or []), **options)
+    options = {
+        "cutoff_hz": args.cutoff_hz,
+        "min_speed": args.min_speed,
+        "ripple": not args.no_ripple,
+        "coulomb_smoothing": args.coulomb_smoothing,
+        "torque_held": False if args.torque_sampled else None,  # None: held, unless a current loop's lag
+    }
+    check_options(options)
+    check_folder(args.out)  # before the fit, not after it
+    with writing(args.out):
+        info = identify_to_folder(args.log, args.out, args.scenario, tuple(args.set or []), **options)
     print(f"identified from {info['log']} ({info['torque_column']}): regressor condition number "
           f"{info['regressor_condition_number']:.4g}")  # fmt: skip
     for name, v in info["base_parameters"].items():
@@ -647,6 +660,11 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     ident.add_argument("--coulomb-smoothing", type=float, help="rad/s: tanh(θ̇/this); 0 = sign (scenario's)")
     ident.add_argument("--no-ripple", action="store_true", help="do not fit the torque ripple")
+    ident.add_argument(
+        "--torque-sampled", action="store_true",
+        help="the torque column is sampled at each tick (a measured current), not the command held "
+             "from one tick to the next (default: held, so it acts half a period later than logged)",
+    )  # fmt: skip
     ident.set_defaults(func=_cmd_identify)
 
     tune = sub.add_parser("tune", help="robust tuning of every feedback variant on Dask (resumable)")

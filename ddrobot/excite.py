@@ -14,8 +14,64 @@ import numpy as np
 from ddrobot.errors import InputError
 from ddrobot.excitation import FourierMove
 from ddrobot.model import RobotModel
+from ddrobot.ranges import Range
 
-__all__ = ["Design", "design_excitation", "joint_bounds", "write_excitation"]
+__all__ = [
+    "OPTION_RANGES",
+    "Design",
+    "check_options",
+    "design_excitation",
+    "joint_bounds",
+    "write_excitation",
+]
+
+# The allowed range of each option of design_excitation (``ddrobot excite``'s flags, `_` as `-`).
+# periods ≥ 3: identify lets the first period settle and holds the last one out.
+# harmonics × frequency_hz ≤ TOP_HARMONIC_HZ: the move stays quasi-static, far below the first
+# mode and below identify's default 8 Hz low-pass (checked with the others).
+TOP_HARMONIC_HZ = 5.0
+FLEX_PERIOD_S, FLEX_PERIODS = 0.5, 6  # s, and full-amplitude periods of a motor's multisine segment
+OPTION_RANGES: dict[str, Range] = {
+    "harmonics": Range("", low=1.0, high=30.0, high_open=False, whole=True),
+    "frequency_hz": Range("Hz", low=0.0, high=TOP_HARMONIC_HZ, low_open=True, high_open=False),
+    "periods": Range("", low=3.0, high=1000.0, high_open=False, whole=True,
+                     note="one settles, one is held out"),
+    "torque_fraction": Range("of plant.torque_limit", low=0.0, high=1.0, low_open=True, high_open=False),
+    "max_velocity": Range("rad/s (m/s on a prismatic joint)", low=0.0, low_open=True),
+    "max_excursion": Range("rad (m on a prismatic joint without limits)", low=0.0, high=2 * np.pi,
+                           low_open=True, high_open=False),
+    "flex_acceleration": Range("rad/s² (m/s²)", low=0.0, note="0 = no multisine segments"),
+    "maxiter": Range("", low=1.0, high=10000.0, high_open=False, whole=True),
+}  # fmt: skip
+
+
+def check_options(options: dict[str, Any], scenario: dict[str, Any] | None = None) -> None:
+    """InputError naming the flag (``--frequency-hz``) of the first option of
+    :func:`design_excitation` outside :data:`OPTION_RANGES`; with a scenario, also the length of the
+    move at its servo rate (at most ``ranges.MAX_TICKS`` periods, as ``simulate`` allows)."""
+    from ddrobot.ranges import MAX_TICKS, check_number
+
+    for name, rng in OPTION_RANGES.items():
+        if name in options:
+            check_number(f"--{name.replace('_', '-')}", options[name], rng)
+    h, f = options.get("harmonics", 5), options.get("frequency_hz", 0.2)
+    if h * f > TOP_HARMONIC_HZ:
+        raise InputError(
+            f"--harmonics: {h} harmonics of --frequency-hz {f:g} Hz is not allowed; the top harmonic "
+            f"{h * f:g} Hz must be ≤ {TOP_HARMONIC_HZ:g} Hz (quasi-static, below identify's low-pass)"
+        )
+    if scenario is None:
+        return
+    rate = scenario["controller"]["rate_hz"]
+    fourier = options.get("periods", 4) / f
+    segments = scenario["robot"]["rotor_inertia"] if options.get("flex_acceleration", 20.0) > 0 else []
+    total = fourier + len(segments) * (FLEX_PERIODS + 2) * FLEX_PERIOD_S  # the segments, fades included
+    if total * rate > MAX_TICKS - 1:
+        raise InputError(
+            f"--periods: {options.get('periods', 4)} periods of {1 / f:g} s (--frequency-hz {f:g}) is not "
+            f"allowed; the whole move ({total:g} s) must last at most {MAX_TICKS:,} servo periods "
+            f"({(MAX_TICKS - 1) / rate:g} s at controller.rate_hz = {rate:g} Hz)"
+        )
 
 
 @dataclass(frozen=True)
@@ -41,8 +97,8 @@ def design_excitation(
     max_excursion: float = 0.6,
     flex_acceleration: float = 20.0,
     flex_band_hz: tuple[float, float] = (4.0, 600.0),
-    flex_period_s: float = 0.5,
-    flex_periods: int = 6,
+    flex_period_s: float = FLEX_PERIOD_S,
+    flex_periods: int = FLEX_PERIODS,
     maxiter: int = 60,
     seed: int = 0,
     grid: int = 120,

@@ -23,12 +23,113 @@ import pandas as pd
 import scipy.signal
 
 from ddrobot.errors import InputError
+from ddrobot.ranges import Range
 from ddrobot.regressor import BaseParameters, MotorRegressor, base_parameters
 
-__all__ = ["Identification", "identify", "identify_to_folder", "read_identification_log"]
+__all__ = [
+    "OPTION_RANGES",
+    "Identification",
+    "check_log",
+    "check_options",
+    "identify",
+    "identify_to_folder",
+    "read_identification_log",
+]
 
 TORQUE_COLUMNS = ("tau_applied", "tau")
 SEE_TOL = 1e-6  # a base direction whose normalized singular value is below this is not seen
+MIN_ROWS = 50  # a log shorter than this is refused
+SAMPLING_JITTER = 0.1  # a sample period more than this fraction off the median is a gap (or jitter)
+# The allowed range of each numeric option of identify (``ddrobot identify``'s flags, `_` as `-`);
+# cutoff_hz is also held below 0.45 × the log's rate and above the excitation's top harmonic.
+OPTION_RANGES: dict[str, Range] = {
+    "cutoff_hz": Range("Hz", low=0.0, low_open=True),
+    "min_speed": Range("rad/s (m/s on a prismatic axis)", low=0.0, note="0 = every sample"),
+    "coulomb_smoothing": Range("rad/s (m/s)", low=0.0, note="0 = sign(θ̇)"),
+    "regularization": Range("", low=0.0),
+    "mode_min_hz": Range("Hz", low=0.0, low_open=True),
+}
+
+
+def check_options(options: dict[str, Any]) -> None:
+    """InputError naming the flag (``--cutoff-hz``) of the first option of :func:`identify` outside
+    :data:`OPTION_RANGES` (None is the default of ``coulomb_smoothing`` and ``torque_held``)."""
+    from ddrobot.ranges import check_number
+
+    for name, rng in OPTION_RANGES.items():
+        if options.get(name) is not None:
+            check_number(f"--{name.replace('_', '-')}", options[name], rng)
+    for name in ("ripple", "twist_correction", "torque_held"):
+        value = options.get(name)
+        if value is not None and not isinstance(value, bool | np.bool_):
+            raise InputError(f"{name}: {value!r} is not allowed; true or false")
+
+
+def _numeric(frame: pd.DataFrame, column: str) -> np.ndarray:
+    """A log column as finite floats; InputError naming the column and the first bad row."""
+    values = pd.to_numeric(frame[column], errors="coerce").to_numpy(dtype=float)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raw = frame[column].iloc[k]
+        raw = raw.item() if isinstance(raw, np.generic) else raw
+        raise InputError(
+            f"LOG: column {column!r} has {raw!r} in row {k} ({int(bad.sum())} such rows); "
+            "every value must be a finite number"
+        )
+    return values
+
+
+def check_log(frame: pd.DataFrame, n: int, torque: str) -> None:
+    """InputError, one line naming the column, unless the log is usable for a robot of ``n``
+    motors: ``t`` finite, increasing and evenly sampled, at least :data:`MIN_ROWS` rows; the
+    ``n`` encoder and torque columns (and ``ddtheta_ref``/``saturated`` where given) present for
+    every motor and finite; every motor moved and every torque nonzero (the motion excited)."""
+    if "t" not in frame:
+        raise InputError("LOG: no column 't' (s)")
+    if len(frame) < MIN_ROWS:
+        raise InputError(f"LOG: {len(frame)} rows is not allowed; at least {MIN_ROWS} are needed")
+    t = _numeric(frame, "t")
+    dt = np.diff(t)
+    if not np.all(dt > 0):
+        k = int(np.argmax(~(dt > 0)))
+        raise InputError(
+            f"LOG: column 't' goes from {float(t[k])!r} to {float(t[k + 1])!r} s at row {k + 1}; time "
+            "must increase from row to row"
+        )
+    period = float(np.median(dt))
+    off = np.abs(dt / period - 1)
+    if off.max() > SAMPLING_JITTER:
+        k = int(np.argmax(off))
+        raise InputError(
+            f"LOG: column 't' steps {dt[k]:.6g} s at row {k + 1}, the log's period is {period:.6g} s; the "
+            f"samples must be evenly spaced (within {SAMPLING_JITTER:.0%}): a gap or a jittery clock"
+        )
+    encoders = sorted(c for c in frame.columns if str(c).startswith("theta_encoder.m"))
+    if len(encoders) != n:
+        raise InputError(
+            f"LOG: {len(encoders)} encoder columns (theta_encoder.m*) is not allowed; the scenario's robot "
+            f"has {n} motors: theta_encoder.m1 .. theta_encoder.m{n}"
+        )
+    optional = [p for p in ("ddtheta_ref", "saturated") if any(f"{p}.m{i + 1}" in frame for i in range(n))]
+    for prefix in ("theta_encoder", torque, *optional):
+        for i in range(n):
+            column = f"{prefix}.m{i + 1}"
+            if column not in frame:
+                raise InputError(
+                    f"LOG: no column {column!r}; the robot has {n} motors and the log needs {prefix}.m1 .. "
+                    f"{prefix}.m{n}"
+                )
+            values = _numeric(frame, column)
+            if prefix == "theta_encoder" and np.ptp(values) == 0:
+                raise InputError(
+                    f"LOG: column {column!r} is {values[0]:g} throughout; motor {i + 1} never moves, and the "
+                    "identification needs every motor excited (ddrobot excite's move)"
+                )
+            if prefix == torque and not np.any(values):
+                raise InputError(
+                    f"LOG: column {column!r} is 0 throughout; the identification needs the torques applied"
+                )
 
 
 def read_identification_log(
@@ -136,6 +237,7 @@ def identify(
     twist_correction: bool = True,
     coulomb_smoothing: float | None = None,
     ripple: bool = True,
+    torque_held: bool | None = None,
 ) -> Identification:
     """Identify the rigid body, rotors, friction and the flexible modes from a log (module docstring).
 
@@ -165,16 +267,15 @@ def identify(
     """
     from ddrobot.simulation import build_robot
 
-    n_cols = sum(1 for c in frame.columns if c.startswith("theta_encoder.m"))
-    t = frame["t"].to_numpy(dtype=float)
-    if len(t) < 50 or not np.all(np.diff(t) > 0):
-        raise InputError(f"LOG: {len(t)} rows with increasing t are needed (≥ 50)")
-    fs = 1.0 / float(np.median(np.diff(t)))
+    check_options({"cutoff_hz": cutoff_hz, "min_speed": min_speed, "regularization": regularization,
+                   "mode_min_hz": mode_min_hz, "coulomb_smoothing": coulomb_smoothing, "ripple": ripple,
+                   "twist_correction": twist_correction, "torque_held": torque_held})  # fmt: skip
     nominal = build_robot(scenario, controller=False, as_built=True)
     reg = MotorRegressor(nominal)
     n = reg.n
-    if n_cols != n:
-        raise InputError(f"LOG: {n_cols} encoder columns; the scenario's robot has {n} motors")
+    check_log(frame, n, torque)
+    t = frame["t"].to_numpy(dtype=float)
+    fs = 1.0 / float(np.median(np.diff(t)))
     theta = frame[[f"theta_encoder.m{i + 1}" for i in range(n)]].to_numpy(dtype=float)
     tau = frame[[f"{torque}.m{i + 1}" for i in range(n)]].to_numpy(dtype=float)
     fit_w, hold_w, move = _windows(frame, scenario)
@@ -194,7 +295,21 @@ def identify(
         raise InputError(
             f"--cutoff-hz: {cutoff_hz:g} Hz is not allowed; below 0.45 × the log's rate {fs:g} Hz"
         )
-    th_f, tau_f = _lowpass(theta, cutoff_hz, fs), _lowpass(tau, cutoff_hz, fs)
+    if move is not None and cutoff_hz <= 1.5 * move.frequency_hz * move.sine.shape[1]:
+        top = move.frequency_hz * move.sine.shape[1]
+        raise InputError(
+            f"--cutoff-hz: {cutoff_hz:g} Hz is not allowed; above 1.5 × the excitation's top harmonic "
+            f"{top:g} Hz (trajectory.frequency_hz × its {move.sine.shape[1]} harmonics), or the low-pass "
+            "takes the motion out of the fit"
+        )
+    if torque_held is None:  # a current loop's lagged torque is the state at the tick, not held
+        torque_held = not (torque == "tau_applied" and scenario["plant"]["current_loop_lag_s"] > 0)
+    # a torque held from its tick to the next (zero-order hold) acts, smoothly, half a period later
+    # than it is logged: at the ticks, where the encoder is read, the torque that acts is the mean
+    # of this tick's and the last one's (unaligned, the fit sees T/2 M θ⃛ = −T/2 M ω² θ̇: a viscous
+    # term too low by T/2 M ω², 20 % on UR5's shoulder)
+    acting = np.vstack([tau[:1], 0.5 * (tau[1:] + tau[:-1])]) if torque_held else tau
+    th_f, tau_f = _lowpass(theta, cutoff_hz, fs), _lowpass(acting, cutoff_hz, fs)
     dt = 1.0 / fs
     dth = np.gradient(th_f, dt, axis=0)
     ddth = np.gradient(dth, dt, axis=0)

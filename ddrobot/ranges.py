@@ -48,6 +48,7 @@ __all__ = [
     "allowed",
     "scenario_robot",
     "check",
+    "check_number",
     "check_value",
 ]
 
@@ -235,6 +236,16 @@ def check_value(key: str, value: Any, scenario: dict[str, Any]) -> None:
         raise InputError(f"{key}: {value!r} is not allowed; {text}")
 
 
+def check_number(name: str, value: Any, rng: Range) -> None:
+    """InputError unless ``value`` is a finite number inside ``rng``; the message names ``name`` (a
+    command-line flag such as ``--cutoff-hz``), the value and what is allowed."""
+    if not rng.contains(value):
+        text = rng.text()
+        if isinstance(value, float) and not math.isfinite(value):
+            text = f"finite and {text}"
+        raise InputError(f"{name}: {value!r} is not allowed; {text}")
+
+
 def check(scenario: dict[str, Any]) -> None:
     """Raise InputError for the first key of a resolved scenario outside its range (module docstring).
 
@@ -243,6 +254,7 @@ def check(scenario: dict[str, Any]) -> None:
     """
     check_value("controller.rate_hz", scenario["controller"]["rate_hz"], scenario)
     robot = scenario_robot(scenario)
+    _check_controller_model(scenario, robot)
     for key in RANGES:
         if key.startswith("trajectory."):
             continue  # the trajectory builder checks its own keys (they depend on its kind)
@@ -410,6 +422,31 @@ def _check_sim(s: dict[str, Any]) -> None:
         raise InputError(
             f"controller.implementation: {implementation!r} is not allowed with sim.engine = 'compiled'; "
             "the C servo runs on the 'python' loop (sim.engine = auto or python)"
+        )
+
+
+def _check_controller_model(s: dict[str, Any], robot: Any) -> None:
+    """``controller.model.urdf`` (an identified model) loads and is of the plant's robot: the same
+    motors, in the same order. Its faults are blamed on that key, the one the user set, never on a
+    key derived from it (its rotors default to ``robot.rotor_inertia``)."""
+    from ddrobot.model import RobotModel
+    from ddrobot.robots import robot_model_args
+
+    urdf = s["controller"]["model"]["urdf"]
+    if not urdf:
+        return
+    try:
+        model = RobotModel.from_urdf(urdf, **robot_model_args(s))
+    except InputError as exc:
+        text = str(exc)
+        for prefix in (f"{urdf}: ", "urdf: "):
+            text = text.removeprefix(prefix)
+        raise InputError(f"controller.model.urdf: {urdf!r} is not allowed; {text}") from None
+    if model.motor_names != robot.motor_names or model.joint_kinds != robot.joint_kinds:
+        raise InputError(
+            f"controller.model.urdf: {urdf!r} is not allowed; it has {model.nq} motors "
+            f"({', '.join(model.motor_names)}) and robot.urdf's robot {robot.nq} "
+            f"({', '.join(robot.motor_names)}): the controller's model must be of the plant's robot"
         )
 
 

@@ -111,7 +111,8 @@ def plan(
         units, bound = np.array([[1.0, 0.0], [-1.0, 0.0]]), a_max
     else:
         angles = 2 * np.pi * np.arange(DIRECTIONS) / DIRECTIONS
-        units, bound = np.column_stack([np.cos(angles), np.sin(angles)]), a_max * math.cos(math.pi / DIRECTIONS)
+        units = np.column_stack([np.cos(angles), np.sin(angles)])
+        bound = a_max * math.cos(math.pi / DIRECTIONS)
 
     def inv_dyn(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         theta, dtheta, ddtheta = q[:2], qd[:2], qdd[:2]

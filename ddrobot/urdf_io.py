@@ -22,6 +22,7 @@ __all__ = [
     "BUNDLED_URDF",
     "SUPPORTED_JOINTS",
     "LinkInertial",
+    "check_tree",
     "find_link",
     "link_inertial",
     "parse_urdf",
@@ -93,11 +94,80 @@ def parse_urdf(xml: str, source: str = "urdf") -> ET.Element:
                 f"{source}: joint {joint.get('name')!r} has type {jtype!r}; supported: "
                 f"{', '.join(SUPPORTED_JOINTS)} (mimic allowed)"
             )
+    check_tree(root, source)
     for link in root.iter("link"):
         inertial = link_inertial(link, source)
         if inertial is not None:
             validate_inertia(f"{source}: link {link.get('name')!r}", inertial.mass, inertial.tensor)
     return root
+
+
+def check_tree(root: ET.Element, source: str = "urdf") -> None:
+    """InputError unless the URDF's links and joints form one tree: unique link and joint names,
+    every joint's parent and child an existing link, every link the child of at most one joint, one
+    root link, no kinematic loop. Pinocchio (urdfdom) prints a multi-line message for most of these
+    and crashes the process on a loop, so this runs before it reads the text."""
+    links: list[str] = []
+    for link in root.findall("link"):
+        name = link.get("name")
+        if not name:
+            raise InputError(f"{source}: a <link> has no name; every link needs a unique name")
+        if name in links:
+            raise InputError(f"{source}: link name {name!r} appears twice; link names must be unique")
+        links.append(name)
+    if not links:
+        raise InputError(f"{source}: no <link>; a URDF needs at least one link")
+    known = set(links)
+    joint_names: set[str] = set()
+    parent_of: dict[str, tuple[str, str]] = {}  # child link -> (joint, parent link)
+    for joint in root.findall("joint"):
+        name = joint.get("name")
+        if not name:
+            raise InputError(f"{source}: a <joint> has no name; every joint needs a unique name")
+        if name in joint_names:
+            raise InputError(f"{source}: joint name {name!r} appears twice; joint names must be unique")
+        joint_names.add(name)
+        ends = {}
+        for end in ("parent", "child"):
+            elem = joint.find(end)
+            link = None if elem is None else elem.get("link")
+            if not link:
+                raise InputError(f"{source}: joint {name!r} has no <{end} link=...>; a joint needs both ends")
+            if link not in known:
+                raise InputError(
+                    f"{source}: joint {name!r} has {end} link {link!r}, which does not exist; links: "
+                    f"{', '.join(links)}"
+                )
+            ends[end] = link
+        if ends["parent"] == ends["child"]:
+            raise InputError(
+                f"{source}: joint {name!r} joins link {ends['child']!r} to itself; parent and child must "
+                "differ"
+            )
+        if ends["child"] in parent_of:
+            other = parent_of[ends["child"]][0]
+            raise InputError(
+                f"{source}: link {ends['child']!r} is the child of joints {other!r} and {name!r} (a "
+                "kinematic loop or two parents); a URDF is a tree: each link the child of at most one joint"
+            )
+        parent_of[ends["child"]] = (name, ends["parent"])
+    roots = [link for link in links if link not in parent_of]
+    if len(roots) > 1:
+        raise InputError(
+            f"{source}: {len(roots)} root links ({', '.join(roots)}); a URDF is one tree: every link but "
+            "the base is the child of a joint"
+        )
+    for link in links:  # one parent each: a link that never reaches the root is on a loop
+        seen, at = {link}, link
+        while at in parent_of:
+            at = parent_of[at][1]
+            if at in seen:
+                joint = parent_of[at][0]
+                raise InputError(
+                    f"{source}: joint {joint!r} closes a kinematic loop through link {at!r}; a URDF is a "
+                    "tree (a closed chain cannot be described; cut it and drive the cut joint as a mimic)"
+                )
+            seen.add(at)
 
 
 def link_inertial(link: ET.Element, source: str = "urdf") -> LinkInertial | None:

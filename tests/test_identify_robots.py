@@ -49,6 +49,7 @@ def _run(source: Path, out: Path, **design: object) -> dict:
         "torque_share": np.abs(result.base_ls - want) * column / torque,
         "torque_error": float(np.sqrt(np.mean((y @ (result.base_ls - want)) ** 2)) / torque),
         "seconds": time.perf_counter() - start,
+        "log": run.timeseries,
     }
 
 
@@ -158,3 +159,22 @@ def test_ur5_base_parameters_match_the_plant(ur5: dict) -> None:
     assert ur5["torque_share"].max() < 2e-3
     assert ur5["torque_error"] < 2e-3
     assert np.all(result.holdout_rms < 0.05 * np.sqrt(np.mean(result.holdout["measured"] ** 2, axis=0)))
+
+
+def test_ur5_rotors_and_viscous_friction_with_the_held_torque(ur5: dict) -> None:
+    """The servo holds each torque from its tick to the next, so it acts half a period later than it
+    is logged; aligned, the separable rotors and every viscous coefficient come out within 5 %.
+    Unaligned, the fit sees T/2 M θ⃛ ≈ −T/2 M ω² θ̇ and takes it for negative damping (the effect
+    shown: a viscous term more than 5 % low, as the issue measured 12–26 %)."""
+    result, want = ur5["result"], ur5["want"]
+    names = list(result.base.names)
+    n = result.regressor.n
+    viscous = [names.index(f"viscous.{m}") for m in ur5["truth"].motor_names]
+    rotors = [k for k, name in enumerate(names) if name.startswith("rotor_inertia.")]
+    assert len(viscous) == n and len(rotors) == 4
+    rel = np.abs(result.base_ls / want - 1)
+    assert rel[viscous].max() < 0.05, dict(zip(np.array(names)[viscous], rel[viscous], strict=True))
+    assert rel[rotors].max() < 0.05, dict(zip(np.array(names)[rotors], rel[rotors], strict=True))
+    unaligned = identify(ur5["log"], ur5["scenario"], "tau_applied", torque_held=False)
+    low = unaligned.base_ls[viscous] / want[viscous] - 1
+    assert low.min() < -0.05, low

@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -26,6 +27,7 @@ from ddrobot.urdf_io import BUNDLED_URDF
 
 ELBOW = '<origin xyz="0.25 0 0.03" rpy="0 0 0"/>'  # elbow and wrist joints: L1 = L2 = 0.25 m
 SHORT = ["--set", "trajectory.duration_s=0.05", "--set", "trajectory.settle_s=0.0"]
+Z_LIFT_URDF = BUNDLED_URDF.parent / "ddr_vacuum_robot_z.urdf"  # a robot of three motors
 
 
 def _write(folder: Path, name: str, text: str) -> None:
@@ -45,6 +47,36 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> Path:
     _write(d, "floating.urdf", urdf.replace('type="revolute"', 'type="floating"', 1))
     _write(d, "unequal.urdf", urdf.replace(ELBOW, '<origin xyz="0.30 0 0.03" rpy="0 0 0"/>', 1))
     _write(d, "short.urdf", urdf.replace(ELBOW, '<origin xyz="0.02 0 0.03" rpy="0 0 0"/>'))
+    # not a tree: Pinocchio (urdfdom) crashed the process on a loop, printed lines on the others
+    closure = '<joint name="closure" type="fixed"><parent link="wafer"/><child link="{}"/></joint></robot>'
+    assert urdf.count("</robot>") == 1 and urdf.count('<parent link="forearm"/>') == 1
+    _write(d, "loop.urdf", urdf.replace("</robot>", closure.format("upper_arm")))
+    _write(d, "loop_root.urdf", urdf.replace("</robot>", closure.format("base_link")))
+    _write(d, "missing_parent.urdf", urdf.replace('<parent link="forearm"/>', '<parent link="foreamr"/>'))
+    _write(d, "duplicate_link.urdf", urdf.replace("</robot>", '<link name="forearm"/></robot>'))
+    _write(d, "duplicate_joint.urdf", urdf.replace('<joint name="wrist"', '<joint name="elbow"'))
+    # logs for identify (the paper's scenario: two motors), each with one fault
+    t = np.arange(4000) / 2000.0  # s, 2 kHz
+    log = pd.DataFrame({"t": t, "theta_encoder.m1": 0.5 * np.sin(2 * np.pi * t), "theta_encoder.m2":
+                        0.4 * np.cos(2 * np.pi * t), "tau_applied.m1": np.sin(3 * t) + 0.1,
+                        "tau_applied.m2": np.cos(2 * t)})  # fmt: skip
+    bad_logs = {
+        "log_no_tau2": log.drop(columns="tau_applied.m2"),
+        "log_nan": log.assign(**{"tau_applied.m1": log["tau_applied.m1"].where(t != t[10], np.nan)}),
+        "log_inf": log.assign(**{"theta_encoder.m2": log["theta_encoder.m2"].where(t != t[7], np.inf)}),
+        "log_text": log.assign(**{"tau_applied.m2": "high"}),
+        "log_t_repeats": log.assign(t=np.where(np.arange(len(t)) == 10, t[9], t)),
+        "log_t_gap": log.assign(t=t + np.where(np.arange(len(t)) >= 2000, 0.01, 0.0)),
+        "log_short": log.iloc[:20],
+        "log_three_encoders": log.assign(**{"theta_encoder.m3": 0.0}),
+        "log_still": log.assign(**{"theta_encoder.m2": 0.3}),
+        "log_zero_torque": log.assign(**{"tau_applied.m1": 0.0}),
+        # both motors turn together: the elbow q2 = θ2 − θ1 never moves, the forearm's terms unseen
+        "log_together": log.assign(**{"theta_encoder.m2": log["theta_encoder.m1"]}),
+    }
+    for name, frame in bad_logs.items():
+        frame.to_csv(d / f"{name}.csv", index=False)
+    log.to_csv(d / "log_ok.csv", index=False)
     # scenarios
     _write(d, "malformed.toml", "[plant\nmass = \n")
     _write(d, "unknown_key.toml", "[plant]\nnonsense = 1\n")
@@ -102,6 +134,16 @@ def _sim(*sets: str) -> list[str]:
 def _file(command: str, name: str, *extra: str) -> list[str]:
     """``COMMAND {d}/NAME ... --out {out}`` (a scenario or a sweep spec from the fixture)."""
     return [command, f"{{d}}/{name}", *extra, "--out", "{out}"]
+
+
+def _excite(*extra: str) -> list[str]:
+    """``excite ... --out {out}`` on the paper's scenario."""
+    return ["excite", *extra, "--out", "{out}"]
+
+
+def _identify(log: str, *extra: str) -> list[str]:
+    """``identify {d}/LOG.csv ... --out {out}`` (a log from the fixture, the paper's scenario)."""
+    return ["identify", f"{{d}}/{log}.csv", *extra, "--out", "{out}"]
 
 
 def _play(name: str, *extra: str) -> list[str]:
@@ -185,6 +227,75 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
     "urdf-nul-byte": (_sim('robot.urdf="a\\u0000b"'), ("robot.urdf", "not a usable path")),
     "info-urdf-malformed": (["info", "--urdf", "{d}/malformed.urdf"], ("malformed XML",)),
     "info-theta": (["info", "--theta", "1,x"], ("--theta",)),
+    # URDFs that are not a tree, checked before Pinocchio reads them (a loop crashed the process)
+    "info-urdf-loop": (["info", "--urdf", "{d}/loop.urdf"], ("loop.urdf", "'upper_arm'", "kinematic loop")),
+    "urdf-loop": (_sim('robot.urdf="{d}/loop.urdf"'), ("robot.urdf", "'closure'", "at most one joint")),
+    "urdf-loop-through-the-root": (
+        _sim('robot.urdf="{d}/loop_root.urdf"'), ("robot.urdf", "'closure'", "'base_link'", "kinematic loop")
+    ),
+    "info-urdf-loop-through-the-root": (["info", "--urdf", "{d}/loop_root.urdf"], ("kinematic loop",)),
+    "urdf-missing-parent": (
+        _sim('robot.urdf="{d}/missing_parent.urdf"'), ("robot.urdf", "'wrist'", "'foreamr'", "does not exist")
+    ),
+    "urdf-duplicate-link": (_sim('robot.urdf="{d}/duplicate_link.urdf"'), ("'forearm'", "appears twice")),
+    "urdf-duplicate-joint": (_sim('robot.urdf="{d}/duplicate_joint.urdf"'), ("'elbow'", "appears twice")),
+    "controller-urdf-loop": (
+        _sim('controller.model.urdf="{d}/loop.urdf"'), ("controller.model.urdf", "kinematic loop")
+    ),
+    "controller-urdf-of-another-robot": (
+        _sim(f'controller.model.urdf="{Z_LIFT_URDF}"'),
+        ("controller.model.urdf", "3 motors", "robot.urdf's robot 2"),
+    ),
+    "analyze-urdf-loop": (
+        ["analyze", "--set", 'robot.urdf="{d}/loop.urdf"', "--out", "{out}"], ("robot.urdf", "kinematic loop")
+    ),
+    # ddrobot excite: every option finite and in range, the output path, before the design
+    "excite-frequency-zero": (_excite("--frequency-hz", "0"), ("--frequency-hz", "0.0", "> 0")),
+    "excite-frequency-inf": (_excite("--frequency-hz", "inf"), ("--frequency-hz", "inf", "finite")),
+    "excite-frequency-nan": (_excite("--frequency-hz", "nan"), ("--frequency-hz", "nan", "finite")),
+    "excite-harmonics-zero": (_excite("--harmonics", "0"), ("--harmonics", "whole number ≥ 1")),
+    "excite-top-harmonic": (_excite("--harmonics", "10", "--frequency-hz", "1"), ("--harmonics", "10 Hz")),
+    "excite-periods-two": (_excite("--periods", "2"), ("--periods", "≥ 3", "held out")),
+    "excite-too-long": (_excite("--frequency-hz", "1e-5"), ("--periods", "servo periods")),
+    "excite-torque-fraction": (_excite("--torque-fraction", "1.5"), ("--torque-fraction", "1.5", "≤ 1")),
+    "excite-torque-fraction-zero": (_excite("--torque-fraction", "0"), ("--torque-fraction", "> 0")),
+    "excite-max-velocity": (_excite("--max-velocity", "-1"), ("--max-velocity", "-1.0", "> 0 rad/s")),
+    "excite-max-excursion": (_excite("--max-excursion", "inf"), ("--max-excursion", "finite")),
+    "excite-flex-negative": (_excite("--flex-acceleration", "-1"), ("--flex-acceleration", "≥ 0")),
+    "excite-maxiter": (_excite("--maxiter", "-5"), ("--maxiter", "-5", "whole number ≥ 1")),
+    "excite-bad-set": (_excite("--set", "controller.rate_hz=0"), ("controller.rate_hz", "> 0 Hz")),
+    "excite-urdf-loop": (_excite("--set", 'robot.urdf="{d}/loop.urdf"'), ("robot.urdf", "kinematic loop")),
+    "excite-out-is-a-file": (["excite", "--out", "{d}/a_file"], ("--out", "not a folder")),
+    # ddrobot identify: its options, every log column, the output path
+    "identify-cutoff-zero": (_identify("log_ok", "--cutoff-hz", "0"), ("--cutoff-hz", "0.0", "> 0 Hz")),
+    "identify-cutoff-inf": (_identify("log_ok", "--cutoff-hz", "inf"), ("--cutoff-hz", "inf", "finite")),
+    "identify-cutoff-above-nyquist": (_identify("log_ok", "--cutoff-hz", "1000"), ("--cutoff-hz", "0.45")),
+    "identify-min-speed-negative": (_identify("log_ok", "--min-speed", "-1"), ("--min-speed", "≥ 0")),
+    "identify-smoothing-negative": (
+        _identify("log_ok", "--coulomb-smoothing", "-0.1"), ("--coulomb-smoothing", "-0.1", "≥ 0")
+    ),
+    "identify-log-missing": (_identify("nope"), ("LOG", "does not exist")),
+    "identify-log-no-torque-of-motor-2": (_identify("log_no_tau2"), ("'tau_applied.m2'", "2 motors")),
+    "identify-log-nan": (_identify("log_nan"), ("'tau_applied.m1'", "nan", "row 10", "finite")),
+    "identify-log-inf": (_identify("log_inf"), ("'theta_encoder.m2'", "inf", "row 7")),
+    "identify-log-text": (_identify("log_text"), ("'tau_applied.m2'", "'high'")),
+    "identify-log-time-repeats": (_identify("log_t_repeats"), ("column 't'", "row 10", "increase")),
+    "identify-log-time-gap": (_identify("log_t_gap"), ("column 't'", "row 2000", "evenly spaced")),
+    "identify-log-short": (_identify("log_short"), ("20 rows", "at least 50")),
+    "identify-log-three-encoders": (_identify("log_three_encoders"), ("3 encoder columns", "2 motors")),
+    "identify-log-motor-still": (_identify("log_still"), ("'theta_encoder.m2'", "never moves")),
+    "identify-log-zero-torque": (_identify("log_zero_torque"), ("'tau_applied.m1'", "0 throughout")),
+    "identify-log-not-excited": (_identify("log_together"), ("too poor", "cannot see", "elbow")),
+    "identify-out-is-a-file": (
+        ["identify", "{d}/log_ok.csv", "--out", "{d}/a_file"], ("--out", "not a folder")
+    ),
+    # ddrobot export
+    "export-precision": (["export", "--precision", "half", "--out", "{out}"], ("--precision", "'half'")),
+    "export-bad-set": (["export", "--set", "controller.pd.damping=0", "--out", "{out}"], ("pd.damping",)),
+    "export-urdf-loop": (
+        ["export", "--set", 'robot.urdf="{d}/loop.urdf"', "--out", "{out}"], ("robot.urdf", "kinematic loop")
+    ),
+    "export-out-is-a-file": (["export", "--out", "{d}/a_file"], ("--out", "not a folder")),
     # scenario files
     "scenario-missing": (_file("simulate", "nope.toml"), ("scenario", "does not exist")),
     "scenario-malformed": (_file("simulate", "malformed.toml"), ("not valid TOML",)),
@@ -232,7 +343,7 @@ CASES: dict[str, tuple[list[str], tuple[str, ...]]] = {
 # Run again as real processes: one or more of every kind of input.
 SUBPROCESS = (
     "observer-above-nyquist-1MHz", "urdf-malformed", "out-under-proc", "sweep-at-nyquist",
-    "play-corrupt-parquet",
+    "play-corrupt-parquet", "info-urdf-loop", "urdf-loop-through-the-root", "identify-log-nan",
 )  # fmt: skip
 
 
@@ -293,3 +404,44 @@ def test_bad_input_as_real_processes(files: Path, tmp_path: Path) -> None:
     for case, (code, err, _) in results.items():
         _check_one_line(code, err, case, files)
     assert max(t for *_, t in results.values()) < 60, results
+
+
+def test_a_controller_model_of_another_robot_is_blamed_on_the_key_the_user_set(
+    files: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """controller.model.urdf of the three-motor θ-R-Z handler on the two-motor arm: the line names
+    controller.model.urdf, never robot.rotor_inertia (which the controller's rotors default to)."""
+    argv = [a.replace("{out}", str(tmp_path / "r")) for a in CASES["controller-urdf-of-another-robot"][0]]
+    assert cli.main(argv) == 2
+    line = capfd.readouterr().err.strip()
+    assert line.startswith("ddrobot: error: controller.model.urdf:") and "rotor_inertia" not in line, line
+
+
+@pytest.mark.parametrize(
+    ("argv", "work"),
+    [
+        (["excite", "--out", "{d}/a_file"], ("ddrobot.excite", "design_excitation")),
+        (["identify", "{d}/log_ok.csv", "--out", "{d}/a_file"], ("ddrobot.identify", "identify")),
+        (["identify", "{d}/log_ok.csv", "--out", "{d}/a_file"],
+         ("ddrobot.identify", "read_identification_log")),  # fmt: skip
+        (["export", "--out", "{d}/a_file"], ("ddrobot.simulation", "build_servo")),
+        (["excite", "--frequency-hz", "inf", "--out", "{d}/r"], ("ddrobot.scenario", "load")),
+        (["identify", "{d}/log_ok.csv", "--cutoff-hz", "-1", "--out", "{d}/r"], ("ddrobot.scenario", "load")),
+    ],
+)
+def test_a_bad_out_or_option_is_refused_before_the_work(
+    argv: list[str], work: tuple[str, str], files: Path, monkeypatch: pytest.MonkeyPatch,
+    capfd: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """An --out naming a file, or a bad option, is refused before the design, the log or the servo:
+    the function that would do the work is replaced by one that fails the test."""
+    import importlib
+
+    def started(*args: object, **kwargs: object) -> None:
+        raise AssertionError(f"{work[1]} ran before the refusal")
+
+    monkeypatch.setattr(importlib.import_module(work[0]), work[1], started)
+    assert cli.main([a.replace("{d}", str(files)) for a in argv]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ddrobot: error: --"), err
+    assert not (files / "r").exists()

@@ -59,7 +59,7 @@ DAMPING = 1e-6  # DLS damping λ of the corrector: Δθ = Jᵀ (J Jᵀ + λ² I)
 MAX_ITERATIONS = 30  # DLS corrector iterations per path point
 JOINT_STEP = 0.01  # rad or m: the largest motor change of one predictor sub-step
 MAX_CORRECTION = 1e-3  # rad or m: a corrector moving a joint further has left the followed branch
-_DEFAULTS = {"kind": "cartesian", "profile": "minimum-jerk", "duration_s": 1.0}
+_DEFAULTS = {"kind": "cartesian", "profile": "minimum-jerk", "duration_s": 1.0, "shaper": "none"}
 
 
 @dataclass(frozen=True)

@@ -302,10 +302,11 @@ def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -
         cc = cx * cx + cy * cy + cz * cz
         column[i, 0], column[i, 1], column[i, 2], column[i, 3] = m, m * cx, m * cy, m * cz
         com = (cx, cy, cz)
-        for r in range(3):
-            for c in range(3):
+        for r in range(3):  # symmetric: the upper triangle, mirrored
+            for c in range(r, 3):
                 shift = m * ((cc if r == c else 0.0) - com[r] * com[c])
                 column[i, 4 + 3 * r + c] = bodies[i, _INERTIA + 3 * r + c] + shift
+                column[i, 4 + 3 * c + r] = column[i, 4 + 3 * r + c]
     for i in range(nb_ - 1, -1, -1):
         ux, uy, uz = bodies[i, _AXIS], bodies[i, _AXIS + 1], bodies[i, _AXIS + 2]
         gi, ki = bodies[i, _SCALE], links[i, 1]
@@ -356,16 +357,18 @@ def _mass_q(tree: Tree, vec: np.ndarray, body: np.ndarray, column: np.ndarray) -
             column[p, 3] += h2 + m * t2
             t, h = (t0, t1, t2), (h0, h1, h2)
             tt, th = t0 * t0 + t1 * t1 + t2 * t2, t0 * h0 + t1 * h1 + t2 * h2
-            for r in range(3):
-                for c in range(3):
-                    rotated = 0.0  # (R I Rᵀ)[r, c]
-                    for a in range(3):
-                        ra = body[i, 3 * r + a]
-                        for b in range(3):
-                            rotated += ra * column[i, 4 + 3 * a + b] * body[i, 3 * c + b]
+            for c in range(3):  # R I Rᵀ as R (I Rᵀ), column c of I Rᵀ first; symmetric: r ≤ c
+                rc0, rc1, rc2 = body[i, 3 * c], body[i, 3 * c + 1], body[i, 3 * c + 2]
+                x0 = column[i, 4] * rc0 + column[i, 5] * rc1 + column[i, 6] * rc2
+                x1 = column[i, 7] * rc0 + column[i, 8] * rc1 + column[i, 9] * rc2
+                x2 = column[i, 10] * rc0 + column[i, 11] * rc1 + column[i, 12] * rc2
+                for r in range(c + 1):
+                    rotated = body[i, 3 * r] * x0 + body[i, 3 * r + 1] * x1 + body[i, 3 * r + 2] * x2
                     diag = (m * tt + 2.0 * th) if r == c else 0.0
-                    shift = diag - m * t[r] * t[c] - t[r] * h[c] - h[r] * t[c]
-                    column[p, 4 + 3 * r + c] += rotated + shift
+                    entry = rotated + (diag - m * t[r] * t[c] - t[r] * h[c] - h[r] * t[c])
+                    column[p, 4 + 3 * r + c] += entry
+                    if r != c:
+                        column[p, 4 + 3 * c + r] += entry
 
 
 class Work(NamedTuple):

@@ -179,7 +179,7 @@ def _joint(settings: Mapping[str, Any]) -> JointMove:
             raise InputError(
                 f"trajectory.{key}: unknown key for a joint move; allowed: {', '.join(JOINT_KEYS)}"
             )
-    defaults = {"profile": "minimum-jerk", "duration_s": 1.0}
+    defaults = {"profile": "minimum-jerk", "duration_s": 1.0, "shaper": "none"}  # joint moves are not shaped
     top = _Table(settings, "trajectory", defaults)
     top.choice("profile", PROFILES)
     start = _vector("trajectory.start", top.lookup("start")[1], "rad or m")

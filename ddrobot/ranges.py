@@ -259,7 +259,7 @@ def check(scenario: dict[str, Any]) -> None:
         if key.startswith("trajectory."):
             continue  # the trajectory builder checks its own keys (they depend on its kind)
         present, value = _lookup(scenario, key)
-        if present:
+        if present and not (key == "sim.substeps" and value == "auto"):
             check_value(key, value, scenario)
     _check_dependent(scenario)
     move = _check_trajectory(scenario, robot)
@@ -405,12 +405,12 @@ def _check_sim(s: dict[str, Any]) -> None:
         raise InputError(
             f"sim.integrator: {sim['integrator']!r} is not allowed; use one of {', '.join(INTEGRATORS)}"
         )
-    engines = ("auto", "compiled", "python")  # ddrobot.simulation.ENGINES
+    engines = ("auto", "c", "numba", "compiled", "python")  # ddrobot.simulation.ENGINES
     if sim["engine"] not in engines:
         raise InputError(f"sim.engine: {sim['engine']!r} is not allowed; use one of {', '.join(engines)}")
-    if sim["engine"] == "compiled" and sim["integrator"] != "rk4":
+    if sim["engine"] in ("c", "numba", "compiled") and sim["integrator"] != "rk4":
         raise InputError(
-            f"sim.engine: 'compiled' is not allowed with sim.integrator = {sim['integrator']!r}; "
+            f"sim.engine: {sim['engine']!r} is not allowed with sim.integrator = {sim['integrator']!r}; "
             "it runs 'rk4' (scipy's integrators run on the 'python' engine)"
         )
     implementation = s["controller"].get("implementation", "python")
@@ -418,10 +418,10 @@ def _check_sim(s: dict[str, Any]) -> None:
         raise InputError(
             f"controller.implementation: {implementation!r} is not allowed; use one of python, c, c-single"
         )
-    if implementation != "python" and sim["engine"] == "compiled":
+    if implementation != "python" and sim["engine"] in ("c", "numba", "compiled"):
         raise InputError(
-            f"controller.implementation: {implementation!r} is not allowed with sim.engine = 'compiled'; "
-            "the C servo runs on the 'python' loop (sim.engine = auto or python)"
+            f"controller.implementation: {implementation!r} is not allowed with sim.engine = "
+            f"{sim['engine']!r}; the exported C servo runs on the 'python' loop (sim.engine = auto or python)"
         )
 
 

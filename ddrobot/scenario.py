@@ -115,8 +115,8 @@ DEFAULTS: dict[str, Any] = {
     "metrics": {"settle_band_m": 10e-6, "slip_margin": 0.02},
     "sim": {
         "integrator": "rk4",  # fixed-step RK4; scipy's methods (e.g. "ode:dop853") are the references
-        "substeps": 2,  # RK4 steps per servo period
-        "engine": "auto",  # compiled kernels for rk4, else the python loop
+        "substeps": "auto",  # RK4 steps per servo period: "auto" (from the plant, docs/plant.md) or a number
+        "engine": "auto",  # the generated C loop for rk4 (numba without a C compiler), else the python loop
         "rtol": 1e-6,
         "atol": 1e-8,
         "max_velocity": 100.0,  # rad/s: a faster rotor means the loop diverged
@@ -142,6 +142,12 @@ def _kind(value: Any) -> str:
 
 def _check(default: Any, value: Any, key: str) -> Any:
     """``value`` converted to the type of ``default``, or an InputError naming ``key``."""
+    if key == "sim.substeps":
+        if value == "auto" or (isinstance(value, int) and not isinstance(value, bool)):
+            return value
+        if isinstance(value, float) and math.isfinite(value) and int(value) == value:
+            return int(value)
+        raise InputError(f'{key}: {value!r} is not allowed; "auto" or a whole number of RK4 steps per period')
     if isinstance(default, dict):
         if not isinstance(value, dict):
             raise InputError(f"{key}: {value!r} is not allowed; it is a table")

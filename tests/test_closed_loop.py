@@ -34,13 +34,16 @@ def wafer_path(frame) -> np.ndarray:
 # ---------------------------------------------------------------- integration converges
 @pytest.fixture(scope="module")
 def convergence_runs():
-    """The paper scenario (short move, ideal encoder) at the default RK4 step (2 substeps per servo
-    period) and at half of it (4 substeps). The default integrator is fixed-step RK4, which has no
-    tolerances: ``sim.rtol``/``sim.atol`` act only on scipy's integrators."""
+    """The paper scenario (short move, ideal encoder) at the default RK4 step (the substeps "auto"
+    picks: 3 per servo period) and at half of it. The default integrator is fixed-step RK4, which
+    has no tolerances: ``sim.rtol``/``sim.atol`` act only on scipy's integrators."""
     base = sc.resolve(None, {**SHORT, **IDEAL_ENCODER})
-    assert base["sim"]["integrator"] == "rk4" and base["sim"]["substeps"] == 2
-    finer = sc.resolve(None, {**SHORT, **IDEAL_ENCODER, "sim.substeps": 4})
-    return simulate(base), simulate(finer)
+    assert base["sim"]["integrator"] == "rk4" and base["sim"]["substeps"] == "auto"
+    default = simulate(base)
+    substeps = default.metrics["substeps"]["substeps"]
+    assert substeps == 3
+    finer = sc.resolve(None, {**SHORT, **IDEAL_ENCODER, "sim.substeps": 2 * substeps})
+    return default, simulate(finer)
 
 
 def test_finer_rk4_steps_do_not_move_the_wafer(convergence_runs):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ci_tools import unavailable
 
 from ddrobot import scenario as sc
 from ddrobot.cli import main
@@ -99,13 +100,23 @@ def test_any_urdf_of_the_compiled_engine() -> None:
     assert size == cs.state_bytes() == cs.ffi.sizeof("ddr_servo_state")
 
 
-def test_bits_of_the_compiled_kernel(paper_log: dict[str, np.ndarray]) -> None:
-    """The C code is the numba servo_step, operation for operation: the same bits."""
+def test_the_export_is_the_engines_servo_and_the_kernels_arithmetic(paper_log: dict[str, np.ndarray]) -> None:
+    """The exported ``ddr_servo_tick`` is, character for character, the function the generated C
+    engine runs (one symbolic servo); its torques are the numba ``servo_step``'s to rounding."""
     from ddrobot import kernels
-    from ddrobot.fast_loop import servo_kernel
+    from ddrobot.engine.loop import loop_source
+    from ddrobot.fast_loop import plant_kernel, servo_kernel
+    from ddrobot.simulation import build_plant
 
     scenario = sc.resolve(sc.load(), SHORT)
     servo = build_servo(scenario, build_robot(scenario, controller=True))
+    exported = generate(scenario, "double", servo)
+    source = exported.files["ddr_servo.c"]
+    start = source.index("/* one servo tick")
+    tick = source[source.index("static void ddr_servo_tick(", start) : source.index("\n}\n", start) + 3]
+    plant = build_plant(scenario)
+    engine = loop_source(plant_kernel(plant), servo_kernel(servo, 2), plant.n_states)
+    assert len(tick) > 1000 and tick in engine
     theta = np.ascontiguousarray(paper_log["theta_encoder"])
     ref3 = np.ascontiguousarray(
         np.stack([paper_log[k] for k in ("theta_ref_rotor", "dtheta_ref", "ddtheta_ref")])
@@ -113,8 +124,9 @@ def test_bits_of_the_compiled_kernel(paper_log: dict[str, np.ndarray]) -> None:
     state = servo.reset(theta[0])
     est, dob = state.estimator.buffer.copy(), np.zeros((2, 3))
     _, logged, _ = kernels.servo_replay(servo_kernel(servo, 2), est, dob, np.zeros(2), theta, ref3)
-    c = CServo(servo, generate(scenario, "double", servo)).run(theta, *ref3)
-    np.testing.assert_array_equal(c["tau"], logged[:, 1])
+    c = CServo(servo, exported).run(theta, *ref3)
+    np.testing.assert_allclose(c["tau"], logged[:, 1], rtol=0, atol=1e-12 * np.abs(logged[:, 1]).max())
+    assert np.abs(logged[:, 1]).max() > 1.0  # N m: a real move
 
 
 def test_model_matches_pinocchio() -> None:
@@ -186,3 +198,27 @@ def test_bad_input(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "C compiler" in err[0]
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "path,precision,overrides",
+    [(None, "double", {"controller.delay_samples": 2}),
+     (str(Z_LIFT), "single", {"controller.feedback": "notch"}),
+     (None, "single", {"controller.dob.bandwidth_hz": 0.0, "plant.torque_limit": [1.0, 1.0]})],
+)  # fmt: skip
+def test_the_files_are_clean_c99(tmp_path: Path, path: str | None, precision: str, overrides: dict) -> None:
+    """``gcc -std=c99 -pedantic -Wall -Wextra -Werror`` accepts the exported files."""
+    import shutil
+    import subprocess
+
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        unavailable("no C compiler")
+    scenario = sc.resolve(sc.load(path), overrides)
+    exported = generate(scenario, precision, build_servo(scenario, build_robot(scenario, controller=True)))
+    for name, text in exported.files.items():
+        (tmp_path / name).write_text(text)
+    flags = ["-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-c"]
+    done = subprocess.run([cc, *flags, str(tmp_path / "ddr_servo.c"), "-o", str(tmp_path / "ddr_servo.o")],
+                          capture_output=True, text=True)  # fmt: skip
+    assert done.returncode == 0, done.stderr

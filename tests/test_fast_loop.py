@@ -156,31 +156,47 @@ EQUIVALENCE_CASES = {
 
 
 @pytest.mark.parametrize("overrides", EQUIVALENCE_CASES.values(), ids=EQUIVALENCE_CASES.keys())
-def test_compiled_loop_equals_readable_loop(overrides: dict) -> None:
-    """Plant.rhs + ServoController.step under the same RK4 give the same states to 1e-12."""
+def test_compiled_loops_equal_readable_loop(overrides: dict) -> None:
+    """Plant.rhs + ServoController.step under the same RK4 (the python engine) give the states of
+    the generated C loop and of the numba kernels to 1e-12; C and numba agree to 1e-12 too."""
     scenario = sc.resolve(sc.load(), {**SHORT, **overrides})
-    fast = simulate(scenario)
-    slow = simulate(sc.resolve(scenario, {"sim.engine": "python"}))
-    assert (fast.metrics["engine"], slow.metrics["engine"]) == ("compiled", "python")
-    assert len(fast.timeseries) == len(slow.timeseries)
+    engines = ("c", "numba", "python")
+    runs = {engine: simulate(sc.resolve(scenario, {"sim.engine": engine})) for engine in engines}
+    assert [r.metrics["engine"] for r in runs.values()] == ["c", "numba", "python"]
+    assert len({r.metrics["substeps"]["substeps"] for r in runs.values()}) == 1
+    slow = runs["python"]
     tolerances = {**dict.fromkeys(STATES, 1e-12), **SIGNALS}
-    for name, tol in tolerances.items():
+    for engine in ("c", "numba"):
+        fast = runs[engine]
+        assert len(fast.timeseries) == len(slow.timeseries)
+        for name, tol in tolerances.items():
+            for m in ("m1", "m2"):
+                a, b = fast.timeseries[f"{name}.{m}"], slow.timeseries[f"{name}.{m}"]
+                scale = max(1.0, float(np.abs(b).max()))
+                np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale, err_msg=f"{engine} {name}.{m}")
+        if scenario["sensor"]["counts_per_rev"]:
+            for m in ("m1", "m2"):  # the same noise draws, the same counts
+                column = f"theta_encoder.{m}"
+                np.testing.assert_array_equal(fast.timeseries[column], slow.timeseries[column])
+        for key in ("diverged", "stopped_on_saturation_at_s", "saturated"):
+            assert fast.metrics[key] == slow.metrics[key]
+    # C against numba: the same arithmetic but for CasADi's rewrites and the libm calls; the
+    # notch loop (raw velocity fed back, δθ/dt) amplifies their rounding to 1.2e-12 in θ̇_rotor
+    c, numba = runs["c"].timeseries, runs["numba"].timeseries
+    between = {**tolerances, "dtheta_rotor": 2e-12, "theta_encoder": 1e-12, "velocity_feedback": 1e-10}
+    for name, tol in between.items():
         for m in ("m1", "m2"):
-            a, b = fast.timeseries[f"{name}.{m}"], slow.timeseries[f"{name}.{m}"]
-            scale = max(1.0, float(np.abs(b).max()))
-            np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale, err_msg=f"{name}.{m}")
-    if scenario["sensor"]["counts_per_rev"]:
-        for m in ("m1", "m2"):  # the same noise draws, the same counts
-            column = f"theta_encoder.{m}"
-            np.testing.assert_array_equal(fast.timeseries[column], slow.timeseries[column])
-    for key in ("diverged", "stopped_on_saturation_at_s", "saturated"):
-        assert fast.metrics[key] == slow.metrics[key]
+            a, b = c[f"{name}.{m}"], numba[f"{name}.{m}"]
+            np.testing.assert_allclose(a, b, rtol=0, atol=tol * max(1.0, float(np.abs(b).max())))
 
 
 def test_rk4_is_within_the_accuracy_bound_of_tight_dop853() -> None:
-    """The default (2 substeps) against DOP853 rtol 1e-10: wafer ≤ 1e-8 m, tracking ≤ 5e-8 rad."""
+    """The substeps "auto" picks (C engine) against DOP853 rtol 1e-10: wafer ≤ 1e-8 m, tracking ≤
+    5e-8 rad; one substep (still stable here) is clearly worse."""
     scenario = sc.resolve(sc.load(), {**IDEAL, "trajectory.settle_s": 0.1})
-    fast = simulate(scenario).timeseries
+    run = simulate(scenario)
+    assert run.metrics["engine"] == "c" and run.metrics["substeps"]["rule"] == "auto"
+    fast = run.timeseries
     tight = {"sim.integrator": "ode:dop853", "sim.rtol": 1e-10, "sim.atol": 1e-12}
     ref = simulate(sc.resolve(scenario, tight)).timeseries
     wafer = np.hypot(fast["wafer_x"] - ref["wafer_x"], fast["wafer_y"] - ref["wafer_y"]).max()
@@ -195,8 +211,9 @@ def test_rk4_is_within_the_accuracy_bound_of_tight_dop853() -> None:
 def test_compiled_engine_refuses_scipy_integrators() -> None:
     from ddrobot.errors import InputError
 
-    with pytest.raises(InputError, match="sim.engine"):
-        simulate(sc.resolve(sc.load(), {**SHORT, "sim.engine": "compiled", "sim.integrator": "ode:dop853"}))
+    for engine in ("c", "numba", "compiled"):
+        with pytest.raises(InputError, match="sim.engine"):
+            simulate(sc.resolve(sc.load(), {**SHORT, "sim.engine": engine, "sim.integrator": "ode:dop853"}))
 
 
 def test_a_batch_of_eight_equals_eight_single_runs(monkeypatch: pytest.MonkeyPatch) -> None:

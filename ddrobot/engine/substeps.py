@@ -25,7 +25,7 @@ from ddrobot.errors import InputError
 
 __all__ = ["REACH", "Choice", "check", "choose", "eigenvalues", "rk4_gain"]
 
-REACH = 1.0  # max |h λ| that "auto" allows (RK4 is stable to |hλ| = 2.78 on the real axis)
+REACH = 0.9  # max |h λ| that "auto" allows (RK4 is stable to |hλ| = 2.78 on the real axis)
 MAX_AUTO = 1000  # the most substeps "auto" picks (ddrobot.ranges.MAX_SUBSTEPS)
 
 

@@ -39,7 +39,7 @@ from ddrobot.engine.parameters import (
 )
 from ddrobot.kernels import PlantKernel, ServoKernel, Tree
 
-__all__ = ["PlantModel", "ServoModel", "plant_jacobians", "plant_model", "servo_model"]
+__all__ = ["PlantModel", "ServoModel", "model_function", "plant_jacobians", "plant_model", "servo_model"]
 
 _INERTIA_INDEX = (0, 1, 2, 1, 3, 4, 2, 4, 5)  # row-major 3×3 from the 6 unique entries
 
@@ -129,6 +129,15 @@ def _mass_and_nle(tree: Any, theta: list, dtheta: list) -> tuple[np.ndarray, lis
     x, xd = np.array(theta, dtype=object), np.array(dtheta, dtype=object)
     ns["_mass_and_bias_at"](tree, x, 0, xd, 0, True, m_out, h_out, body, column, vec)
     return m_out, list(h_out)
+
+
+def model_function(tree: Tree, theta: ca.SX, dtheta: ca.SX, pi: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """M(θ) (n × n) and h(θ, θ̇) + g(θ) (n) of ``tree`` on the inertial parameters ``pi`` (laid out
+    as :func:`~ddrobot.engine.parameters.inertial_parameters`), as CasADi expressions."""
+    n = tree.motor.shape[0]
+    q, qd = [theta[i] for i in range(n)], [dtheta[i] for i in range(n)]
+    m, h = _mass_and_nle(_symbolic_tree(tree, pi), q, qd)
+    return ca.vertcat(*[ca.horzcat(*m[i]) for i in range(n)]), ca.vertcat(*h)
 
 
 def _solve(m: np.ndarray, b: list) -> list:

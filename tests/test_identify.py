@@ -147,7 +147,8 @@ def test_identify_recovers_the_planar_arm_from_a_closed_form_log(planar: Path) -
             **{f"tau_applied.m{i + 1}": tau[:, i] for i in range(2)},
         }
     )
-    result = identify(frame, _planar_scenario(planar), ripple=False)
+    # the closed form's torque is the one at the sample instant, not a command held to the next tick
+    result = identify(frame, _planar_scenario(planar), ripple=False, torque_held=False)
     names = result.base.names
     got = dict(zip(names, result.base_ls, strict=True))
     want = _closed_form_base()

@@ -49,7 +49,7 @@ def _run(source: Path, out: Path, **design: object) -> dict:
         "torque_share": np.abs(result.base_ls - want) * column / torque,
         "torque_error": float(np.sqrt(np.mean((y @ (result.base_ls - want)) ** 2)) / torque),
         "seconds": time.perf_counter() - start,
-        "log": run.timeseries,
+        "excitation": paths["scenario"],
     }
 
 
@@ -163,18 +163,25 @@ def test_ur5_base_parameters_match_the_plant(ur5: dict) -> None:
 
 def test_ur5_rotors_and_viscous_friction_with_the_held_torque(ur5: dict) -> None:
     """The servo holds each torque from its tick to the next, so it acts half a period later than it
-    is logged; aligned, the separable rotors and every viscous coefficient come out within 5 %.
+    is logged; aligned, UR5's separable rotors and every viscous coefficient come out within 3 %.
     Unaligned, the fit sees T/2 M θ⃛ ≈ −T/2 M ω² θ̇ and takes it for negative damping (the effect
-    shown: a viscous term more than 5 % low, as the issue measured 12–26 %)."""
-    result, want = ur5["result"], ur5["want"]
-    names = list(result.base.names)
-    n = result.regressor.n
-    viscous = [names.index(f"viscous.{m}") for m in ur5["truth"].motor_names]
+    shown: viscous terms more than 10 % low, as the issue measured 12–26 %). The drive here is stiff
+    (plant.flex.enabled = false): this short excitation has no multisine segments, so no mode and
+    no twist correction, and the twist's apparent inertia M²ω²/K is of the rotors' size
+    (docs/identification.md)."""
+    plant = sc.load(ur5["excitation"], [*IDEAL, "plant.flex.enabled=false"])
+    log = simulate(plant).timeseries
+    truth = build_robot(plant, controller=False)
+    reg = MotorRegressor(truth)
+    base = base_parameters(reg)
+    fr = plant["plant"]["friction"]
+    want = base.of(reg.parameters(truth, fr["coulomb"], fr["viscous"]))
+    names = list(base.names)
+    viscous = [names.index(f"viscous.{m}") for m in truth.motor_names]
     rotors = [k for k, name in enumerate(names) if name.startswith("rotor_inertia.")]
-    assert len(viscous) == n and len(rotors) == 4
-    rel = np.abs(result.base_ls / want - 1)
-    assert rel[viscous].max() < 0.05, dict(zip(np.array(names)[viscous], rel[viscous], strict=True))
-    assert rel[rotors].max() < 0.05, dict(zip(np.array(names)[rotors], rel[rotors], strict=True))
-    unaligned = identify(ur5["log"], ur5["scenario"], "tau_applied", torque_held=False)
-    low = unaligned.base_ls[viscous] / want[viscous] - 1
-    assert low.min() < -0.05, low
+    assert len(viscous) == 6 and len(rotors) == 4
+    aligned = identify(log, plant, "tau_applied").base_ls / want - 1
+    assert np.abs(aligned[viscous]).max() < 0.03, aligned[viscous]
+    assert np.abs(aligned[rotors]).max() < 0.03, aligned[rotors]
+    unaligned = identify(log, plant, "tau_applied", torque_held=False).base_ls / want - 1
+    assert unaligned[viscous].min() < -0.1, unaligned[viscous]

@@ -117,7 +117,8 @@ def _single_run(paper: dict[str, Any], quick: bool) -> dict[str, Any]:
     ticks = int(round(sim_time * paper["controller"]["rate_hz"])) + 1
     out: dict[str, Any] = {
         "engine": metrics["engine"],
-        "integrator": f"{paper['sim']['integrator']} x{paper['sim']['substeps']}",
+        "integrator": f"{paper['sim']['integrator']} x{metrics['substeps']['substeps']} "
+        f"({metrics['substeps']['rule']})",
         "wall_time_s": figure(wall, "s"),
         "sim_time_s": figure(sim_time, "s"),
         "real_time_factor": figure(sim_time / wall, "x"),

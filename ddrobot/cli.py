@@ -141,7 +141,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         overrides.append(f"controller.feedback={json.dumps(args.feedback)}")
     scenario = sc.load(args.scenario, overrides)
     check_folder(args.out)  # before the run, not after it
-    if choose_engine(scenario["sim"]) == "compiled":
+    if choose_engine(scenario["sim"]) == "numba":
         compile_kernels()  # once per process (numba's cache): not part of the run's wall time
     result = simulate(scenario, progress=not args.json and sys.stderr.isatty())
     with writing(args.out):

@@ -247,8 +247,8 @@ typedef {real} ddr_real;
         "/* the estimators' states at rest per unit θ0, per motor */",
         _c_array("DDR_X0", x0, lit),
         "",
-        c_function(tick.function, "one servo tick (ddrobot.engine.symbolic.servo_model), as the engine runs it",
-                   single),  # fmt: skip  # noqa: E501
+        c_function(tick.function, "one servo tick (ddrobot.engine.symbolic.servo_model), as the engine runs",
+                   single),  # fmt: skip
         c_function(model_fn, "M (row-major) and h + g of the controller's model on its inertial parameters",
                    single),  # fmt: skip
         protos[2][:-1],

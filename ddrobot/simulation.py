@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -235,7 +235,7 @@ def simulate(
     encoder = build_encoder(scenario, plant.model)
     move = build_robot_move(traj)
     n_ticks = int(round((move.duration + settle) / dt)) + 1
-    ref = move.sample(np.arange(n_ticks) * dt, plant.model)
+    ref = _sampled(move, traj, n_ticks, dt, plant.model)
     rotor = build_feedforward(scenario, servo.motion.dynamics).rotor_reference(
         ref.theta, ref.dtheta, ref.ddtheta, dt
     )
@@ -295,6 +295,31 @@ def simulate(
     return RunResult(metrics, frame, scenario)
 
 
+_SAMPLED: OrderedDict[tuple, tuple[Any, Reference]] = OrderedDict()
+SAMPLED_KEPT = 16  # references a process remembers (a sweep's cases share a few moves)
+
+
+def _sampled(move: Any, traj: dict[str, Any], n_ticks: int, dt: float, model: RobotModel) -> Reference:
+    """``move`` sampled at the n_ticks servo instants on ``model``, remembered by the trajectory
+    table, the ticks and the (immutable, cached) model: the cases of a sweep or a tuning that
+    share a move share its reference. The arrays are made read-only."""
+    import json
+
+    key = (json.dumps(traj, sort_keys=True, default=str), n_ticks, dt, id(model))
+    hit = _SAMPLED.get(key)
+    if hit is not None and hit[0] is model:
+        _SAMPLED.move_to_end(key)
+        return hit[1]
+    ref = move.sample(np.arange(n_ticks) * dt, model)
+    for value in vars(ref).values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    _SAMPLED[key] = (model, ref)
+    if len(_SAMPLED) > SAMPLED_KEPT:
+        _SAMPLED.popitem(last=False)
+    return ref
+
+
 @dataclass(frozen=True)
 class StopRules:
     """When a run stops early: a rotor faster than ``max_velocity`` (rad/s) or a spring twist above
@@ -348,6 +373,9 @@ def engine_loop(plant: Plant, servo: ServoController, scenario: dict[str, Any]) 
     return c_loop(fl.plant_kernel(plant), fl.servo_kernel(servo, plant.n), plant.n_states, label)
 
 
+_EIGENVALUES: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+
 def choose_substeps(
     sim: dict[str, Any], plant: Plant, dt: float, theta0: np.ndarray, generated: Any = None
 ) -> rk4_substeps.Choice:
@@ -357,8 +385,14 @@ def choose_substeps(
     fast; else :meth:`Plant.rhs`."""
     y0 = plant.initial_state(theta0)
     zero = np.zeros(plant.n)
-    if generated is not None:
-        lam = rk4_substeps.eigenvalues(lambda y: generated.rhs(y, zero), y0)
+    if generated is not None:  # remembered: a sweep's cases repeat plants
+        key = (id(generated.lib), generated.plant_p.tobytes(), y0.tobytes())
+        lam = _EIGENVALUES.get(key)
+        if lam is None:
+            lam = rk4_substeps.eigenvalues(lambda y: generated.rhs(y, zero), y0)
+            _EIGENVALUES[key] = lam
+            if len(_EIGENVALUES) > SAMPLED_KEPT:
+                _EIGENVALUES.popitem(last=False)
     else:
         lam = rk4_substeps.eigenvalues(lambda y: plant.rhs(0.0, y, zero), y0)
     if sim["substeps"] == "auto":
@@ -426,7 +460,10 @@ def run_compiled_loop(
             f"controller.delay_samples: the servo accounts for {servo.delay_samples} periods of delay, the "
             f"loop has {delay}; they must agree (or the servo accounts for none)"
         )
-    pk, sk = fl.plant_kernel(plant), fl.servo_kernel(servo, n)
+    if generated is not None:
+        pk, sk = generated.pk, generated.sk
+    else:
+        pk, sk = fl.plant_kernel(plant), fl.servo_kernel(servo, n)
     y = plant.initial_state(ref.theta[0])
     noise = fl.noise_stream(encoder, n_ticks, n)
     state = servo.reset(encoder.quantize(plant.rotor_angle(y), noise[0]))

@@ -204,7 +204,7 @@ def test_the_z_lift_runs_every_variant_and_keeps_the_wafer_figures() -> None:
     s = sc.load(Z_LIFT, SHORT)
     run = simulate(s)
     m = run.metrics
-    assert m["engine"] == "compiled" and not m["diverged"]
+    assert m["engine"] == "c" and not m["diverged"]
     assert len(m["tracking_error_rms"]) == 3
     assert {"wafer_error_rms_m", "wafer_slip", "tool_error_rms_m", "settling_time_s"} <= set(m)
     # the wafer is the tool: the planar wafer error and the 3-D tool error agree where z follows
@@ -221,27 +221,29 @@ def test_the_z_lift_runs_every_variant_and_keeps_the_wafer_figures() -> None:
     ],
     ids=["theta-r-z", "ur5", "panda"],
 )  # fmt: skip
-def test_compiled_loop_equals_readable_loop_on_other_robots(scenario: tuple) -> None:
-    """Plant.rhs + ServoController.step under the same RK4 give the compiled loop's states to 1e-12
-    (noise and quantized encoders on: the same counts)."""
+def test_compiled_loops_equal_readable_loop_on_other_robots(scenario: tuple) -> None:
+    """Plant.rhs + ServoController.step under the same RK4 give the states of the generated C loop
+    and of the numba kernels to 1e-12 (noise and quantized encoders on: the same counts)."""
     path, overrides = scenario
     s = sc.load(path, {**SHORT, **overrides})
-    fast = simulate(s)
     slow = simulate(sc.resolve(s, {"sim.engine": "python"}))
-    assert (fast.metrics["engine"], slow.metrics["engine"]) == ("compiled", "python")
-    n = len(fast.metrics["tracking_error_rms"])
-    # the rotor velocities to 1e-11: a wrist's small rotor (6e-5 kg m² on UR5) turns the rounding
-    # of the torque (two solvers of M θ̈ = f) into 1/J ≈ 2e4 times larger accelerations
-    tolerances = {"theta_rotor": 1e-12, "theta_link": 1e-12, "dtheta_link": 1e-12, "dtheta_rotor": 1e-11}
-    for name, tol in tolerances.items():
-        for i in range(1, n + 1):
-            a, b = fast.timeseries[f"{name}.m{i}"], slow.timeseries[f"{name}.m{i}"]
-            scale = max(1.0, float(np.abs(b).max()))
-            np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale, err_msg=f"{name}.m{i}")
-        for i in range(1, n + 1):
-            np.testing.assert_array_equal(
-                fast.timeseries[f"theta_encoder.m{i}"], slow.timeseries[f"theta_encoder.m{i}"]
-            )
+    for engine in ("c", "numba"):
+        fast = simulate(sc.resolve(s, {"sim.engine": engine}))
+        assert (fast.metrics["engine"], slow.metrics["engine"]) == (engine, "python")
+        assert fast.metrics["substeps"]["substeps"] == slow.metrics["substeps"]["substeps"]
+        n = len(fast.metrics["tracking_error_rms"])
+        # the rotor velocities to 1e-11: a wrist's small rotor (6e-5 kg m² on UR5) turns the rounding
+        # of the torque (two solvers of M θ̈ = f) into 1/J ≈ 2e4 times larger accelerations
+        tolerances = {"theta_rotor": 1e-12, "theta_link": 1e-12, "dtheta_link": 1e-12, "dtheta_rotor": 1e-11}
+        for name, tol in tolerances.items():
+            for i in range(1, n + 1):
+                a, b = fast.timeseries[f"{name}.m{i}"], slow.timeseries[f"{name}.m{i}"]
+                scale = max(1.0, float(np.abs(b).max()))
+                np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale, err_msg=f"{engine} {name}.m{i}")
+            for i in range(1, n + 1):
+                np.testing.assert_array_equal(
+                    fast.timeseries[f"theta_encoder.m{i}"], slow.timeseries[f"theta_encoder.m{i}"]
+                )
 
 
 def test_a_prismatic_encoder_counts_in_metres() -> None:

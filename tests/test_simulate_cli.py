@@ -197,8 +197,8 @@ def test_bench_reports_the_performance_figures(cli) -> None:
     for key, unit in (("pinocchio_dynamics", "us"), ("python_plant_rhs", "us"), ("python_servo_tick", "us")):
         assert figures["components"][key]["value"] > 0 and figures["components"][key]["unit"] == unit
     run = figures["single_run"]
-    assert run["engine"] == "compiled" and run["integrator"] == "rk4 x2"
-    assert run["rhs_per_tick"]["value"] == 8 and run["real_time_factor"]["value"] > 0
+    assert run["engine"] == "c" and run["integrator"] == "rk4 x3 (auto)"
+    assert run["rhs_per_tick"]["value"] == 12 and run["real_time_factor"]["value"] > 0
     env = figures["environment"]
     assert env["cores"] >= 1 and {"python", "numpy", "scipy", "numba", "pinocchio"} <= set(env["versions"])
 

@@ -84,6 +84,7 @@ class CLoop:
 
     def __init__(self, ffi: Any, lib: Any, pk: PlantKernel, sk: ServoKernel) -> None:
         self.ffi, self.lib = ffi, lib
+        self.pk, self.sk = pk, sk
         self.plant_p, self.servo_p = plant_parameters(pk), servo_parameters(sk)
         self.nx = int(sk.ints[k.I_NX])
 

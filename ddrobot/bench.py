@@ -1,10 +1,12 @@
 """``ddrobot bench``: the performance figures (timings go here, never in tests).
 
-Everything is measured in one process, side by side, on the paper scenario: the compiled loop
-(the default: RK4, 2 substeps, numba kernels) against scipy's ``ode:dop853`` at rtol 1e-6 on the
-readable loop, accuracy against ``ode:dop853`` at rtol 1e-10 with an ideal encoder (with the
-quantized one a 1e-10 rad difference flips a count), sweeps on an embedded Dask cluster with its
-start-up included, scaling with duration and number of cases, peak memory and compile time.
+Everything is measured in one process, side by side, on the paper scenario: the generated C loop
+(the default: RK4 with the substeps ``auto`` picks; the numba kernels beside it) against scipy's
+``ode:dop853`` at rtol 1e-6 on the readable loop, accuracy against ``ode:dop853`` at rtol 1e-10
+with an ideal encoder (with the quantized one a 1e-10 rad difference flips a count), per robot
+the C and numba engines, the substeps chosen and the C engine's cold build, sweeps on an
+embedded Dask cluster with its start-up included, scaling with duration and number of cases,
+peak memory and compile time.
 Each figure is ``{"value": …, "unit": …}``; ``--quick`` measures the cheap ones only (CI).
 """
 
@@ -148,29 +150,69 @@ ROBOTS = {  # name: the experiment it is timed on (experiments/)
     "theta_r_z": "z_lift_move.toml",
     "ur5": "ur5_joint_move.toml",
     "panda": "panda_cartesian_move.toml",
+    "xarm7": "xarm7_joint_move.toml",
 }
+ENGINES = ("c", "numba")  # timed side by side, alternating, in one process
+_CHILD_BUILD = """
+import json, time
+from ddrobot import scenario as sc
+from ddrobot.simulation import build_plant, build_robot, build_servo, engine_loop
+s = sc.load({path!r})
+plant, servo = build_plant(s), build_servo(s, build_robot(s, controller=True))
+t0 = time.perf_counter()
+engine_loop(plant, servo, s)
+print(json.dumps({{"build_s": time.perf_counter() - t0}}))
+"""
 
 
 def _robot_figures(quick: bool) -> dict[str, Any]:
-    """Per robot: the compiled loop's real-time factor with model correction (best of 3, the
-    paper's settings otherwise) and, unless ``quick``, the deviation of its tool frame (and of
-    the rotor positions) from ``ode:dop853`` at rtol 1e-10 with ideal encoders."""
+    """Per robot (:data:`ROBOTS`): the real-time factor of a whole run (model correction) on each
+    engine of :data:`ENGINES`, best of 3 taken in alternation, with the loop's own share and its
+    cost per tick; the substeps ``auto`` chose; unless ``quick``, the cold build of the C engine
+    (a fresh process and an empty cache) and the deviation of the tool frame, the wafer and the
+    rotors from ``ode:dop853`` at rtol 1e-10 with ideal encoders, at those substeps."""
     out: dict[str, Any] = {}
     for name, file in ROBOTS.items():
-        scenario = sc.load(sc.EXPERIMENTS / file)
-        simulate(sc.resolve(scenario, {"trajectory.settle_s": 0.0}))  # warm: the first call builds the trees
-        wall, metrics = best_wall(scenario, 3)
-        entry = {
+        path = sc.EXPERIMENTS / file
+        if not path.is_file():
+            continue
+        scenario = sc.resolve(sc.load(path), {"sim.substeps": "auto"})
+        runs: dict[str, list[dict[str, Any]]] = {engine: [] for engine in ENGINES}
+        for engine in ENGINES:  # warm: the first call builds the trees and the library
+            simulate(sc.resolve(scenario, {"sim.engine": engine, "trajectory.settle_s": 0.0}))
+        for _ in range(3):
+            for engine in ENGINES:
+                t0 = time.perf_counter()
+                run = simulate(sc.resolve(scenario, {"sim.engine": engine}), keep_timeseries=False)
+                runs[engine].append({**run.metrics, "wall": time.perf_counter() - t0})
+        best = {engine: min(r, key=lambda m: m["wall"]) for engine, r in runs.items()}
+        first = best[ENGINES[0]]
+        ticks = int(round(first["sim_time_s"] * scenario["controller"]["rate_hz"])) + 1
+        entry: dict[str, Any] = {
             "experiment": f"experiments/{file}",
-            "motors": len(metrics["tracking_error_rms"]),
-            "real_time_factor": figure(metrics["sim_time_s"] / wall, "x"),
-            "wall_time_s": figure(wall, "s"),
+            "motors": len(first["tracking_error_rms"]),
+            "substeps_auto": figure(first["substeps"]["substeps"], "1"),
+            "h_lambda": figure(first["substeps"]["h_lambda"], "1"),
         }
+        for engine, m in best.items():
+            entry[engine] = {
+                "real_time_factor": figure(m["sim_time_s"] / m["wall"], "x"),
+                "loop_real_time_factor": figure(m["sim_time_s"] / m["loop_wall_time_s"], "x"),
+                "loop_us_per_tick": figure(1e6 * m["loop_wall_time_s"] / ticks, "us"),
+                "python_around_the_loop_ms": figure(1e3 * (m["wall"] - m["loop_wall_time_s"]), "ms"),
+            }
+        entry["c_over_numba"] = figure(best["numba"]["wall"] / best["c"]["wall"], "x")
         if not quick:
+            with tempfile.TemporaryDirectory() as cache:
+                entry["cold_build_s"] = figure(
+                    _child(_CHILD_BUILD.format(path=str(path)), {"DDROBOT_C_CACHE": cache})["build_s"], "s"
+                )
             ideal = sc.resolve(scenario, IDEAL_ENCODER)
             a = simulate(ideal).timeseries
             b = simulate(sc.resolve(ideal, REFERENCE)).timeseries
             tool = np.sqrt(sum((a[f"tool_{x}"] - b[f"tool_{x}"]) ** 2 for x in "xyz")).max()
+            if "wafer_x" in a:
+                tool = max(tool, np.hypot(a["wafer_x"] - b["wafer_x"], a["wafer_y"] - b["wafer_y"]).max())
             rotors = [c for c in a.columns if c.startswith("theta_rotor.")]
             entry["max_tool_deviation_m"] = figure(float(tool), "m")
             rotor = max(np.abs(a[c] - b[c]).max() for c in rotors)
@@ -282,16 +324,33 @@ print(json.dumps({"compile_s": ready, "start_s": time.perf_counter() - t0,
 """
 
 
+def _simulate_cli(env: dict[str, str]) -> float:
+    """Wall time (s) of a whole ``ddrobot simulate`` process of the paper move into a temporary
+    folder, as a user starts it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "ddrobot.cli", "simulate", "--out", f"{tmp}/run"],
+                       capture_output=True, check=True, timeout=900, env={**os.environ, **env})  # fmt: skip
+        return time.perf_counter() - t0
+
+
 def _process_figures() -> dict[str, Any]:
-    """Compile time from an empty numba cache, cached start-up and peak memory of a fresh process."""
+    """Compile time from an empty numba cache, cached start-up and peak memory of a fresh process;
+    a whole ``ddrobot simulate`` warm (best of 3) and with an empty C engine cache (its build)."""
     with tempfile.TemporaryDirectory() as cache:
         cold = _child(_CHILD_RUN, {"NUMBA_CACHE_DIR": cache})
     warm = _child(_CHILD_RUN)
+    warm_cli = min(_simulate_cli({}) for _ in range(3))
+    with tempfile.TemporaryDirectory() as cache:
+        cold_cli = _simulate_cli({"DDROBOT_C_CACHE": cache})
     return {
         "first_compile_s": figure(cold["compile_s"], "s"),
         "cached_start_s": figure(warm["compile_s"], "s"),
         "process_start_to_first_run_s": figure(warm["start_s"], "s"),
         "single_run_mb": figure(warm["rss_mb"], "MB"),
+        "simulate_cli_warm_s": figure(warm_cli, "s"),
+        "simulate_cli_empty_c_cache_s": figure(cold_cli, "s"),
+        "simulate_cli_cold_extra_s": figure(cold_cli - warm_cli, "s"),
     }
 
 

@@ -161,7 +161,7 @@ def build_servo(scenario: dict[str, Any], model: RobotModel) -> ServoController:
     try:
         observer = StateObserver(HZ * c["observer"]["bandwidth_hz"], c["observer"]["damping"], dt)
         lowpass = LowPassFilter(HZ * c["filter"]["cutoff_hz"], c["filter"]["damping"], dt)
-        notch = NotchFilter(HZ * c["notch"]["center_hz"], HZ * c["notch"]["width_hz"], dt)
+        notch = NotchFilter(HZ * _per_motor(c["notch"], "center"), HZ * _per_motor(c["notch"], "width"), dt)
         estimator = VelocityEstimator(observer, lowpass, c["feedback"], notch)
         gains = Gains.from_bandwidth(HZ * c["pd"]["bandwidth_hz"], c["pd"]["damping"])
         dob_hz = c["dob"]["bandwidth_hz"]
@@ -172,6 +172,13 @@ def build_servo(scenario: dict[str, Any], model: RobotModel) -> ServoController:
         return ServoController(estimator, motion, delay_samples=aligned)
     except ValueError as exc:
         raise InputError(f"controller: {exc}") from None
+
+
+def _per_motor(table: dict[str, Any], name: str) -> float | np.ndarray:
+    """The notch's ``name`` (``center`` or ``width``, Hz): ``<name>s_hz`` per motor if given and not
+    all equal, else the one value every motor shares."""
+    values = table.get(f"{name}s_hz") or [table[f"{name}_hz"]]
+    return float(values[0]) if len(set(values)) == 1 else np.asarray(values, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -259,6 +266,7 @@ def simulate(
             engine = "python"
     choice = choose_substeps(sim, plant, dt, ref.theta[0], generated) if sim["integrator"] == "rk4" else None
     substeps = choice.substeps if choice is not None else 1
+    loop0 = time.perf_counter()
     if engine in ("c", "numba"):
         try:
             loop = run_compiled_loop(**loop_args, substeps=substeps, generated=generated)
@@ -269,6 +277,7 @@ def simulate(
     if engine == "python":
         stepper = Stepper(plant.rhs, sim["integrator"], sim["rtol"], sim["atol"], substeps)
         loop = _run_loop(**loop_args, stepper=stepper)
+    loop_wall = time.perf_counter() - loop0
     log, n_done = loop.log, loop.ticks
     diverged_at, saturated_at = loop.diverged_at, loop.saturated_at
     frame, arrays = _timeseries(log, ref, command, plant, n_done, keep_timeseries)
@@ -290,6 +299,7 @@ def simulate(
         "substeps": None if choice is None else choice.as_metrics(),
         "rhs_evaluations_per_tick": loop.rhs_evaluations / max(n_done - 1, 1),
         "wall_time_s": time.perf_counter() - wall0,
+        "loop_wall_time_s": loop_wall,
     }
     metrics["real_time_factor"] = sim_time / metrics["wall_time_s"]
     return RunResult(metrics, frame, scenario)
@@ -396,7 +406,7 @@ def choose_substeps(
     else:
         lam = rk4_substeps.eigenvalues(lambda y: plant.rhs(0.0, y, zero), y0)
     if sim["substeps"] == "auto":
-        return rk4_substeps.choose(lam, dt)
+        return rk4_substeps.choose(lam, dt, _eigenvalue_namer(plant))
     return rk4_substeps.check(lam, dt, int(sim["substeps"]), _eigenvalue_namer(plant))
 
 

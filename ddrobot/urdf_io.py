@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ddrobot.errors import InputError
 from ddrobot.inertia import validate_inertia
@@ -187,8 +186,18 @@ def link_inertial(link: ET.Element, source: str = "urdf") -> LinkInertial | None
     origin = elem.find("origin")
     xyz = _floats(origin.get("xyz") if origin is not None else None, 3, f"{where} origin xyz")
     rpy = _floats(origin.get("rpy") if origin is not None else None, 3, f"{where} origin rpy")
-    rotation = Rotation.from_euler("xyz", rpy).as_matrix()
-    return LinkInertial(mass=mass, com=xyz, rotation=rotation, tensor=tensor)
+    return LinkInertial(mass=mass, com=xyz, rotation=rpy_matrix(rpy), tensor=tensor)
+
+
+def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """The rotation of a URDF ``rpy`` (rad): roll about x, then pitch about y, then yaw about z,
+    all about the fixed axes, R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    (cr, cp, cy), (sr, sp, sy) = np.cos(rpy), np.sin(rpy)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])  # fmt: skip
 
 
 def find_link(root: ET.Element, name: str) -> ET.Element:

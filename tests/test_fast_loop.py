@@ -247,7 +247,7 @@ def test_a_batch_of_eight_equals_eight_single_runs(monkeypatch: pytest.MonkeyPat
         assert row["status"] == "ok" and not alone[i]["diverged"]
         assert row["metrics"].keys() == alone[i].keys()
         for key, value in alone[i].items():
-            if key == "real_time_factor":
+            if key in ("real_time_factor", "loop_wall_time_s"):
                 continue
             got = row["metrics"][key]
             same = got == value or (isinstance(value, float) and math.isnan(value) and math.isnan(got))

@@ -411,3 +411,17 @@ def test_jacobian(models, samples):
         )
         np.testing.assert_allclose(J, fd_code, atol=1e-8)
         np.testing.assert_allclose(J, ref_jacobian(th), atol=1e-12)
+
+
+def test_urdf_rpy_is_scipys_extrinsic_xyz_rotation() -> None:
+    """A link's ``rpy`` as the URDF spec reads it (fixed-axis roll, pitch, yaw) equals scipy's
+    ``Rotation.from_euler("xyz", rpy)``: 200 random angles, including gimbal-lock pitches."""
+    from scipy.spatial.transform import Rotation
+
+    from ddrobot.urdf_io import rpy_matrix
+
+    rng = np.random.default_rng(7)
+    locked = [[0.3, np.pi / 2, -1.1], [2.0, -np.pi / 2, 0.4]]
+    angles = np.vstack([rng.uniform(-np.pi, np.pi, (200, 3)), locked])
+    for rpy in angles:
+        np.testing.assert_allclose(rpy_matrix(rpy), Rotation.from_euler("xyz", rpy).as_matrix(), atol=1e-15)

@@ -34,7 +34,7 @@ from ddrobot.integrate import INTEGRATORS, MAX_EVALUATIONS, IntegrationError, St
 from ddrobot.simulation import simulate
 from ddrobot.urdf_io import read_urdf_text
 
-TIMING = ("wall_time_s", "real_time_factor")
+TIMING = ("wall_time_s", "loop_wall_time_s", "real_time_factor")
 SHORT = {"trajectory.duration_s": 0.05, "trajectory.settle_s": 0.0}
 CASE = {"trajectory.duration_s": 0.1, "trajectory.settle_s": 0.05, "sensor.seed": 7}  # noise on
 

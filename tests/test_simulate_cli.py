@@ -43,7 +43,7 @@ ISSUE_KEYS = {
     "sim_time_s",
     "wall_time_s",
 }
-TIMING = {"wall_time_s", "real_time_factor"}
+TIMING = {"wall_time_s", "loop_wall_time_s", "real_time_factor"}
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:

@@ -8,3 +8,5 @@ whole closed loop (the plant, encoder, servo, delay, log and stop rules) a chunk
 - :mod:`~ddrobot.engine.loop`: the closed loop in C (``loop.c``) around the generated code.
 - :mod:`~ddrobot.engine.substeps`: the RK4 substeps a plant needs, from its eigenvalues.
 """
+
+__all__: list[str] = []  # the submodules are the interface: import them by name

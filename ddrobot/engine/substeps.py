@@ -66,7 +66,8 @@ class Choice:
         return {
             "substeps": self.substeps,
             "rule": self.rule,
-            "fastest_eigenvalue_per_s": [float(self.fastest.real), float(self.fastest.imag)],
+            "fastest_eigenvalue_real_per_s": float(self.fastest.real),
+            "fastest_eigenvalue_imag_per_s": float(self.fastest.imag),
             "h_lambda": float(self.reach),
         }
 
@@ -76,12 +77,14 @@ def _needed(lam: np.ndarray, dt: float, reach: float) -> int:
     return max(1, int(np.ceil(fastest * dt / reach - 1e-12)))
 
 
-def choose(lam: np.ndarray, dt: float) -> Choice:
-    """The fewest substeps with |h λ| ≤ REACH for every eigenvalue ``lam`` (1/s), period ``dt`` (s)."""
+def choose(lam: np.ndarray, dt: float, what: Callable[[complex], str] | None = None) -> Choice:
+    """The fewest substeps with |h λ| ≤ REACH for every eigenvalue ``lam`` (1/s), period ``dt``
+    (s); more than MAX_AUTO is an InputError naming the eigenvalue (``what`` describes it)."""
     s = _needed(lam, dt, REACH)
     if s > MAX_AUTO:
+        worst = complex(lam[np.argmax(np.abs(lam))])
         raise InputError(
-            f"sim.substeps: the plant's fastest eigenvalue, {_describe(lam[np.argmax(np.abs(lam))])}, needs "
+            f"sim.substeps: the plant's fastest eigenvalue, {_describe(worst, what)}, needs "
             f"{s} RK4 substeps per period, more than {MAX_AUTO}; check the rotor inertias and friction"
         )
     fastest = complex(lam[np.argmax(np.abs(lam))]) if len(lam) else 0j

@@ -15,9 +15,11 @@ springs are set) or a configuration θ given per motor:
   phase and delay margins (python-control on the sampled response) and the peaks of S and T.
 
 Under gravity the rest is an equilibrium with load: the springs twisted by g, the motors holding
-τ₀ = g. The plant is linearized there (its gravity stiffness ∂g/∂θ included, no term of ∂M⁻¹/∂θ
-times an unbalanced torque), and so is the computed torque τ = M̂(θ) v + ĥ + ĝ(θ) of the controller's
-model: δτ = M̂ δv + ∂(M̂ v₀ + ĝ)/∂θ δθ with v₀ = M̂⁻¹(τ₀ − ĝ), the v that holds the arm.
+τ₀ = g (:meth:`Plant.equilibrium`). The plant is linearized there by :meth:`Plant.linearize` from
+the generated engine's Jacobians, Coulomb slope zero (its gravity stiffness ∂g/∂θ included, no
+term of ∂M⁻¹/∂θ times an unbalanced torque), and so is the computed torque
+τ = M̂(θ) v + ĥ + ĝ(θ) of the controller's model: δτ = M̂ δv + ∂(M̂ v₀ + ĝ)/∂θ δθ with
+v₀ = M̂⁻¹(τ₀ − ĝ), the v that holds the arm.
 
 N motors, revolute (rad, N m) or prismatic (m, N): every per-motor figure is a list of N values.
 The wafer's figures (radial step, wafer compliance) are the radial arm's; other robots get the
@@ -43,7 +45,7 @@ from ddrobot.atomic import atomic_write
 from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.margins import frd_margins
-from ddrobot.plant import Friction, LoadDisturbance, Plant
+from ddrobot.plant import Friction, LoadDisturbance
 from ddrobot.references import LIMIT_MARGIN
 from ddrobot.results import write_json
 from ddrobot.simulation import build_feedforward, build_plant, build_robot, build_servo
@@ -193,36 +195,6 @@ def estimator_response(
     return out
 
 
-def _equilibrium(plant: Plant, theta0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The state at rest with the link side at ``theta0`` (rad or m) and the motor torque that holds
-    it: each spring twisted by its share of gravity, K (θ_rotor − θ_link) = g_link(θ_link), and
-    τ₀ = that spring torque + the encoder side's own gravity (the proximal bodies of a distal
-    split); rigid: τ₀ = g(θ₀). Without gravity the springs are relaxed and τ₀ = 0."""
-    n = plant.n
-    y = plant.initial_state(theta0)
-    if plant.flex is None:
-        tau = np.asarray(plant.model.gravity(theta0), dtype=float)
-    else:
-        g_link = np.asarray(plant.link_model.gravity(theta0), dtype=float)
-        if np.any(g_link):
-            y[:n] = theta0 + g_link / plant.flex.stiffness
-        tau = g_link + (plant.rotor_model.gravity(y[:n]) if plant.rotor_model is not None else 0.0)
-    if plant.params.current_lag_s > 0:
-        y[plant.n_mech :] = tau
-    return y, tau
-
-
-def _state_matrix(plant: Plant, y0: np.ndarray, tau0: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-    """A = ∂rhs/∂y at the equilibrium (``y0``, command ``tau0``), central differences (as
-    :meth:`Plant.linearize`, which differentiates at zero torque: the same A without gravity)."""
-    a = np.empty((plant.n_states, plant.n_states))
-    for j in range(plant.n_states):
-        dy = np.zeros(plant.n_states)
-        dy[j] = eps
-        a[:, j] = (plant.rhs(0.0, y0 + dy, tau0) - plant.rhs(0.0, y0 - dy, tau0)) / (2 * eps)
-    return a
-
-
 def _jacobian_of(f: Any, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     """∂f/∂x by central differences (f: (n,) -> (m,))."""
     return np.column_stack([(f(x + e) - f(x - e)) / (2 * eps) for e in eps * np.eye(len(x))])
@@ -264,17 +236,17 @@ def _linearized(scenario: dict[str, Any], where: dict[str, Any]) -> dict[str, An
     n = plant.n
     point = operating_point(plant.model, **where)
     theta0 = point.theta
-    y0, tau0 = _equilibrium(linear, theta0)
-    # ∂rhs/∂τ; with a current-loop lag the command enters through the lag state, as the rhs has it
-    b = np.column_stack([(linear.rhs(0.0, y0, tau0 + e) - linear.rhs(0.0, y0, tau0 - e)) / 2
-                         for e in np.eye(n)])  # fmt: skip
+    # at the gravity equilibrium; A = ∂rhs/∂y and B = ∂rhs/∂τ (with a current-loop lag the command
+    # enters through the lag state) from the generated Jacobians; no Coulomb friction to linearize
+    plant_lin = linear.linearize(theta0, coulomb="zero")
+    y0, tau0 = plant_lin.y0, plant_lin.tau0
     servo = build_servo(scenario, build_robot(scenario, controller=True))
     if servo.estimator.feedback != "notch":  # its unused poles would pollute the list
         servo = dataclasses.replace(servo, estimator=dataclasses.replace(servo.estimator, notch=None))
     theta_encoder = np.array(linear.rotor_angle(y0))
     stiffness = _controller_stiffness(servo.motion.dynamics, theta_encoder, tau0)
     return {"plant": plant, "linear": linear, "theta0": theta0, "y0": y0, "tau0": tau0, "point": point,
-            "a": _state_matrix(linear, y0, tau0), "b": b, "servo": servo, "n": n,
+            "a": plant_lin.a, "b": plant_lin.b, "servo": servo, "n": n,
             "theta_encoder": theta_encoder, "controller_stiffness": stiffness}  # fmt: skip
 
 

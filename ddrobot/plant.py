@@ -13,7 +13,9 @@ with a current-loop lag the applied motor torque is appended. Units: rad, rad/s,
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -21,7 +23,9 @@ from ddrobot.errors import InputError
 from ddrobot.flex import FlexibleDrive, free_modes, locked_rotor_modes, sides
 from ddrobot.model import RobotModel
 
-__all__ = ["Friction", "LoadDisturbance", "Plant", "PlantParams", "Ripple"]
+__all__ = ["COULOMB_SLOPES", "Friction", "Linearization", "LoadDisturbance", "Plant", "PlantParams", "Ripple"]
+
+COULOMB_SLOPES = ("zero", "smoothed")  # how Plant.linearize takes the Coulomb friction at rest
 
 
 @dataclass(frozen=True)
@@ -228,16 +232,151 @@ class Plant:
             "free": (hz * free_modes(self.rotor_mass(theta), m, self.flex.stiffness)).tolist(),
         }
 
-    def linearize(self, theta: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-        """State matrix A = ∂rhs/∂y at rest at θ with zero torque (central differences)."""
-        y0 = self.initial_state(theta)
+    def equilibrium(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rest state with the link side at motor positions ``theta`` and the command that holds it.
+
+        Everything is at rest, so friction and damping exert nothing and the link side's bias is its
+        gravity g_link(θ) (N m; N on a prismatic axis). Flexible drive: each spring is twisted by
+        what it carries, K (θ_rotor − θ_link) = g_link(θ) − load, and the motor holds that spring
+        torque plus the encoder side's own gravity (the proximal bodies of the ``distal`` reading,
+        at the twisted rotor angles). Rigid drive: the motor holds g(θ) − load. The ripple at the
+        rotor angles is taken off the holding torque; the load is the one at t = 0. With a
+        current-loop lag the applied torque (the last n states) equals the command. Without
+        gravity, load and ripple the springs are relaxed and the torque is zero
+        (:meth:`initial_state`). The torque limit is not applied.
+
+        Parameters
+        ----------
+        theta : (n,) array
+            Link-side motor positions, rad (m on a prismatic axis).
+
+        Returns
+        -------
+        y0 : (n_states,) array
+            The rest state (rad, rad/s; N m for the lag states): ``rhs(0, y0, tau0)`` is zero to
+            rounding.
+        tau0 : (n,) array
+            The motor torque command that holds it, N m (N).
+        """
+        n, p = self.n, self.params
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != (n,):
+            raise InputError(f"theta: {theta.tolist()} is not allowed; give one value per motor ({n})")
+        y = self.initial_state(theta)
+        load = np.asarray(p.load.torque(0.0), dtype=float) if p.load is not None else 0.0
+        if self.flex is None:
+            tau = np.asarray(self.model.gravity(theta), dtype=float) - load
+        else:
+            carried = np.asarray(self.link_model.gravity(theta), dtype=float) - load
+            if np.any(carried):
+                y[:n] = theta + carried / self.flex.stiffness
+            own = self.rotor_model.gravity(y[:n]) if self.rotor_model is not None else 0.0
+            tau = carried + own
+        tau = np.broadcast_to(tau, (n,)).astype(float)
+        if p.ripple is not None:
+            tau = tau - p.ripple.torque(y[:n])
+        if p.current_lag_s > 0:
+            y[self.n_mech :] = tau
+        return y, tau
+
+    def linearize(self, theta: np.ndarray, coulomb: str = "zero") -> Linearization:
+        """The plant linearized at its rest under gravity at link-side motor positions θ.
+
+        The operating point is :meth:`equilibrium` (springs twisted by gravity, the motors holding
+        it), not the relaxed springs of :meth:`initial_state`. A = ∂rhs/∂y and B = ∂rhs/∂command
+        there come from the generated engine's Jacobians (:func:`ddrobot.engine.symbolic.
+        plant_jacobians`, CasADi's automatic differentiation of the plant's right-hand side); a
+        robot whose joints the generated dynamics do not implement falls back to central
+        differences of :meth:`rhs` (``method`` says which). Viscous friction, damping, the springs,
+        gravity's stiffness, ripple and the current-loop lag are all in A; the torque limit is not.
+
+        Parameters
+        ----------
+        theta : (n,) array
+            Link-side motor positions, rad (m on a prismatic axis).
+        coulomb : {"zero", "smoothed"}
+            The Coulomb friction's slope at zero velocity. ``"zero"`` (default): none; the
+            friction is a disturbance of the rest, not a damper (the real, discontinuous law
+            has no slope to linearize, and a stuck joint does not damp). ``"smoothed"``: the
+            model's tanh slope F_c / ω_s (N m s/rad, ``Friction.smoothing`` ω_s = 0.05 rad/s by
+            default) joins the viscous friction, a very stiff damper on a light rotor.
+
+        Returns
+        -------
+        Linearization
+            A (n_states × n_states, 1/s and 1/s²), B (n_states × n, per N m), and the
+            equilibrium ``y0``, ``tau0``.
+        """
+        if coulomb not in COULOMB_SLOPES:
+            raise InputError(
+                f"coulomb: {coulomb!r} is not allowed; one of {', '.join(map(repr, COULOMB_SLOPES))}"
+            )
+        y0, tau0 = self.equilibrium(theta)
+        plant = self
+        friction = self.params.friction
+        if coulomb == "zero" and friction is not None and np.any(friction.coulomb):
+            stuck = dataclasses.replace(friction, coulomb=0.0 * np.asarray(friction.coulomb, dtype=float))
+            plant = dataclasses.replace(self, params=dataclasses.replace(self.params, friction=stuck))
+        from ddrobot.fast_dynamics import UnsupportedModel
+
+        try:
+            jacobians, parameters = _generated_jacobians(plant)
+        except UnsupportedModel:
+            a, b = plant._differences(y0, tau0)
+            method = "differences"
+        else:
+            da, db = jacobians(0.0, y0, tau0, parameters)
+            a, b = np.asarray(da.full(), dtype=float), np.asarray(db.full(), dtype=float)
+            method = "automatic"
+        return Linearization(a, b, y0, tau0, coulomb, method)
+
+    def _differences(
+        self, y0: np.ndarray, tau0: np.ndarray, eps: float = 1e-6
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(∂rhs/∂y, ∂rhs/∂command) at (``y0``, ``tau0``) by central differences (steps ``eps`` in
+        the states; 1 N m in the command, on which the rhs is affine)."""
         a = np.empty((self.n_states, self.n_states))
-        zero = np.zeros(self.n)
         for j in range(self.n_states):
             dy = np.zeros(self.n_states)
             dy[j] = eps
-            a[:, j] = (self.rhs(0.0, y0 + dy, zero) - self.rhs(0.0, y0 - dy, zero)) / (2 * eps)
-        return a
+            a[:, j] = (self.rhs(0.0, y0 + dy, tau0) - self.rhs(0.0, y0 - dy, tau0)) / (2 * eps)
+        b = np.column_stack([(self.rhs(0.0, y0, tau0 + e) - self.rhs(0.0, y0, tau0 - e)) / 2
+                             for e in np.eye(self.n)])  # fmt: skip
+        return a, b
+
+
+class Linearization(NamedTuple):
+    """:meth:`Plant.linearize`: δẏ = A δy + B δτ about the rest (``y0``, ``tau0``)."""
+
+    a: np.ndarray  # (n_states, n_states): ∂rhs/∂y, 1/s, 1/s² (per rad), per N m s
+    b: np.ndarray  # (n_states, n): ∂rhs/∂command, per N m (per N on a prismatic axis)
+    y0: np.ndarray  # (n_states,): the rest state, rad, rad/s (N m for the lag states)
+    tau0: np.ndarray  # (n,): the command that holds it, N m
+    coulomb: str  # the Coulomb slope taken: "zero" or "smoothed"
+    method: str  # "automatic" (the generated Jacobians) or "differences" (central, of Plant.rhs)
+
+
+_JACOBIANS: dict[str, Any] = {}  # the generated Jacobians per plant structure (parameters at run time)
+
+
+def _generated_jacobians(plant: Plant) -> tuple[Any, np.ndarray]:
+    """The engine's Jacobian function of ``plant``'s structure (built once per structure in a
+    process) and its runtime parameters. Raises UnsupportedModel for joints the generated dynamics
+    do not implement. Imported here, not at the top: the engine and ``fast_loop`` import this module."""
+    import hashlib
+
+    from ddrobot.engine.parameters import plant_parameters, plant_structure
+    from ddrobot.fast_loop import plant_kernel
+
+    pk = plant_kernel(plant)
+    key = hashlib.sha256(repr(plant_structure(pk, plant.n_states)).encode()).hexdigest()
+    if key not in _JACOBIANS:
+        from ddrobot.engine.symbolic import plant_jacobians, plant_model
+
+        if len(_JACOBIANS) >= 16:
+            _JACOBIANS.pop(next(iter(_JACOBIANS)))
+        _JACOBIANS[key] = plant_jacobians(plant_model(pk, plant.n_states))
+    return _JACOBIANS[key], plant_parameters(pk)
 
 
 def _solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -296,9 +296,15 @@ def test_operating_points() -> None:
 
 
 def test_the_horizontal_arm_is_linearized_as_before() -> None:
-    """No gravity: the rest has relaxed springs and no torque, A is Plant.linearize's, bit for bit,
-    and the computed torque adds nothing (the paper's analysis is unchanged)."""
+    """No gravity: the rest has relaxed springs and no torque, A is the central differences of the
+    plant's right-hand side there (as the analysis computed it before the generated Jacobians), and
+    the computed torque adds nothing (the paper's analysis is unchanged)."""
     scenario = sc.load()
     lin = an._linearized(scenario, _at(build_plant(scenario).model.inverse_kinematics(0.45, 0.0)))
     assert not np.any(lin["tau0"]) and not np.any(lin["controller_stiffness"])
-    assert np.array_equal(lin["a"], lin["linear"].linearize(lin["theta0"]))
+    linear, h = lin["linear"], 1e-6
+    assert np.array_equal(lin["y0"], linear.initial_state(lin["theta0"]))
+    y0, zero = lin["y0"], np.zeros(lin["n"])
+    differences = np.column_stack([(linear.rhs(0.0, y0 + e, zero) - linear.rhs(0.0, y0 - e, zero)) / (2 * h)
+                                   for e in h * np.eye(len(y0))])  # fmt: skip
+    np.testing.assert_allclose(lin["a"], differences, rtol=0, atol=1e-8 * np.abs(differences).max())

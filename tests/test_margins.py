@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
 from ddrobot import scenario as sc
 from ddrobot.analysis import closed_loop_poles, linear_loop, loop_margins, loop_response
@@ -67,7 +68,12 @@ def test_broken_loop_closed_by_python_control_has_the_loop_poles(feedback: str, 
         other = [1 - motor]
         loop = control.ss(a + b[:, other] @ c[other], b[:, [motor]], -c[[motor]], 0, dt)
         closed = control.feedback(loop, 1, sign=-1)
-        np.testing.assert_allclose(np.sort_complex(closed.poles()), expected, atol=1e-8)
+        # paired by nearest distance, not by sort order: a conjugate pair whose real parts agree to
+        # the last bit sorts either way round
+        got = closed.poles()
+        assert len(got) == len(expected)
+        rows, cols = linear_sum_assignment(np.abs(got[:, None] - expected[None, :]))
+        np.testing.assert_allclose(got[rows], expected[cols], atol=1e-8)
         # and the sampled response is python-control's own evaluation of the same system
         f = np.array([1.0, 12.0, 100.0, 330.0])
         h = loop_response(a, b, c, dt, motor, f)

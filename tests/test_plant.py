@@ -230,7 +230,7 @@ def test_locked_rotor_fft_peaks_at_22_hz(locked_response):
 
 # ---------------------------------------------------------------- free motor-side resonances
 def test_free_modes_from_linearization(undamped, theta_mid):
-    a = undamped.linearize(theta_mid)
+    a = undamped.linearize(theta_mid).a
     eig = np.linalg.eigvals(a)
     assert np.max(np.abs(eig.real)) < 1e-3 * np.max(np.abs(eig.imag))  # undamped: on the axis
     w = np.sort(eig.imag[eig.imag > 1.0]) / HZ

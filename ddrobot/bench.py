@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ddrobot import scenario as sc
+from ddrobot.errors import InputError
 from ddrobot.simulation import build_plant, build_robot, build_servo, simulate
 
 __all__ = ["environment", "figure", "render", "run_bench", "sweep_figure"]
@@ -156,6 +157,7 @@ ENGINES = ("c", "numba")  # timed side by side, alternating, in one process
 _CHILD_BUILD = """
 import json, time
 from ddrobot import scenario as sc
+from ddrobot.errors import InputError
 from ddrobot.simulation import build_plant, build_robot, build_servo, engine_loop
 s = sc.load({path!r})
 plant, servo = build_plant(s), build_servo(s, build_robot(s, controller=True))
@@ -176,10 +178,14 @@ def _robot_figures(quick: bool) -> dict[str, Any]:
         path = sc.EXPERIMENTS / file
         if not path.is_file():
             continue
-        scenario = sc.resolve(sc.load(path), {"sim.substeps": "auto"})
+        try:
+            scenario = sc.resolve(sc.load(path), {"sim.substeps": "auto"})
+            for engine in ENGINES:  # warm: the first call builds the trees and the library
+                simulate(sc.resolve(scenario, {"sim.engine": engine, "trajectory.settle_s": 0.0}))
+        except InputError as exc:  # a robot its defaults cannot simulate: said, not raised
+            out[name] = {"experiment": f"experiments/{file}", "refused": str(exc)}
+            continue
         runs: dict[str, list[dict[str, Any]]] = {engine: [] for engine in ENGINES}
-        for engine in ENGINES:  # warm: the first call builds the trees and the library
-            simulate(sc.resolve(scenario, {"sim.engine": engine, "trajectory.settle_s": 0.0}))
         for _ in range(3):
             for engine in ENGINES:
                 t0 = time.perf_counter()
@@ -315,6 +321,7 @@ _CHILD_RUN = """
 import json, resource, time
 t0 = time.perf_counter()
 from ddrobot import scenario as sc
+from ddrobot.errors import InputError
 from ddrobot.simulation import compile_kernels
 ready = compile_kernels()
 from ddrobot.simulation import simulate
@@ -449,7 +456,6 @@ def _c_servo_figures() -> dict[str, Any]:
     """The exported C servo (``ddrobot export``, -O2): median step time over 1e5 calls and the
     state's size, against the servo period, on the paper arm and the θ-R-Z handler (each compile
     ≈ 1 s once, then cached); a missing C compiler is reported, not raised."""
-    from ddrobot.errors import InputError
     from ddrobot.export import step_cost
 
     robots = {"paper_arm": sc.load(), "z_lift": sc.load(str(sc.EXPERIMENTS / "z_lift_move.toml"))}

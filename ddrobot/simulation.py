@@ -232,8 +232,10 @@ def simulate(
     if not settle >= 0:
         raise InputError(f"trajectory.settle_s: {settle} must be ≥ 0")
     dt = 1.0 / c["rate_hz"]
-    plant = build_plant(scenario, urdf_xml)
-    servo = build_servo(scenario, build_robot(scenario, controller=True, urdf_xml=urdf_xml))
+    plant = _remembered("plant", (scenario["robot"], scenario["plant"], urdf_xml),
+                        lambda: build_plant(scenario, urdf_xml))  # fmt: skip
+    servo = _remembered("servo", (scenario["robot"], scenario["plant"], scenario["controller"], urdf_xml),
+                        lambda: build_servo(scenario, build_robot(scenario, controller=True, urdf_xml=urdf_xml)))  # fmt: skip  # noqa: E501
     in_c = c.get("implementation", "python") != "python"
     if in_c:  # the exported C servo, compiled, closes the loop (the readable one; docs/export.md)
         from ddrobot.export import c_servo
@@ -303,6 +305,25 @@ def simulate(
     }
     metrics["real_time_factor"] = sim_time / metrics["wall_time_s"]
     return RunResult(metrics, frame, scenario)
+
+
+_BUILT: OrderedDict[tuple, Any] = OrderedDict()
+
+
+def _remembered(kind: str, inputs: tuple, build: Any) -> Any:
+    """``build()`` remembered by the scenario tables it reads (``inputs``, compared as JSON): the
+    plant and the servo are immutable, and the runs of a tuning trial or of repeated cases share
+    them (the servo's discretization is most of a run's set-up)."""
+    import json
+
+    key = (kind, json.dumps(inputs, sort_keys=True, default=str))
+    if key in _BUILT:
+        _BUILT.move_to_end(key)
+        return _BUILT[key]
+    _BUILT[key] = value = build()
+    if len(_BUILT) > SAMPLED_KEPT:
+        _BUILT.popitem(last=False)
+    return value
 
 
 _SAMPLED: OrderedDict[tuple, tuple[Any, Reference]] = OrderedDict()

@@ -49,11 +49,16 @@ def cache_root() -> Path:
 def compiler() -> str:
     """The C compiler's executable (``$CC`` or ``cc``); :class:`NoCompiler` if there is none."""
     cc = (os.environ.get("CC") or "cc").split()[0]
-    if shutil.which(cc) is None:
+    if _which(cc) is None:
         raise NoCompiler(
             f"CC: the C engine needs a C compiler; {cc!r} was not found (install gcc, or set CC)"
         )
     return cc
+
+
+@functools.lru_cache(maxsize=8)
+def _which(cc: str) -> str | None:
+    return shutil.which(cc)
 
 
 @functools.lru_cache(maxsize=8)

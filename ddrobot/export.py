@@ -182,6 +182,8 @@ def generate(scenario: dict[str, Any], precision: str, servo: Any) -> ExportedSe
         f"void ddr_servo_model(const ddr_real th[{n}], const ddr_real dth[{n}], ddr_real M[{n}][{n}], "
         f"ddr_real h[{n}]);",
     ]
+    width = 4 if single else 8
+    stack = width * (tick.function.sz_w() + n * (6 + ny + 2 * nx))
     robot = scenario["robot"]
     robot_name = robot.get("example") or Path(str(robot["urdf"] or "bundled")).name
     dob_text = "off" if dob is None else f"{c['dob']['bandwidth_hz']:g} Hz"
@@ -209,7 +211,8 @@ def generate(scenario: dict[str, Any], precision: str, servo: Any) -> ExportedSe
  *     observed, synthetic velocity, v, d_hat, ...).
  *   ddr_servo_model(th, dth, M, h)   the controller's model alone: M(θ) and h(θ, θ̇) + g(θ).
  * The state is plain data ({{state_bytes}} bytes here in the SIL build): copy it, keep one per
- * axis group; no heap, no globals, re-entrant. libm: {libm}. Stack: under 16 kB.
+ * axis group; no heap, no globals, re-entrant. libm: {libm}. Stack: about {stack} bytes in
+ * ddr_servo_step (its registers and arrays; the compiler may keep some in CPU registers).
  */
 #ifndef DDR_SERVO_H
 #define DDR_SERVO_H

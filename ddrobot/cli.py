@@ -86,7 +86,15 @@ def _cmd_info(args: argparse.Namespace) -> int:
             f"({', '.join(model.motor_names)})"
         )
     summary = model_summary(model, args.theta)
-    print(json.dumps(summary, indent=2) if args.json else format_summary(summary))
+    from ddrobot import scenario as sc
+    from ddrobot.defaults import chosen, format_chosen
+
+    robot_key = {"robot.example": args.example} if args.example is not None else {}
+    if urdf and args.example is None:
+        robot_key = {"robot.urdf": str(urdf)}
+    summary["defaults"] = chosen(sc.resolve(None, robot_key))  # the robot's own (the paper's: bundled arm)
+    text = format_summary(summary) + "\n" + format_chosen(summary["defaults"])
+    print(json.dumps(summary, indent=2) if args.json else text)
     return 0
 
 

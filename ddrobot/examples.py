@@ -38,6 +38,8 @@ EXAMPLES: dict[str, Example] = {
     "z1": Example("z1_description/urdf/z1.urdf", "link06", ("jointGripper",)),
     "xarm7": Example("xarm_description/urdf/xarm7.urdf", "link7"),
     "so100": Example("so_arm_description/urdf/so100.urdf", "jaw", ("gripper",)),
+    "so101": Example("so_arm_description/urdf/so101.urdf", "gripper_frame_link", ("gripper",)),
+    "kinova": Example("kinova_description/robots/kinova.urdf", "j2s6s200_end_effector"),
 }
 
 

@@ -29,9 +29,10 @@ def inertia_tensor(inertia: float | np.ndarray) -> np.ndarray:
 def validate_inertia(name: str, mass: float, tensor: np.ndarray, *, allow_zero: bool = True) -> None:
     """Check that a body's mass (kg) and CG inertia tensor (kg m²) are physically possible.
 
-    Rules: mass ≥ 0 (> 0 unless ``allow_zero``); a massless body has a zero tensor; otherwise the
-    tensor is symmetric, positive definite, and its principal moments obey the triangle
-    inequality I_a ≤ I_b + I_c.
+    Rules: mass ≥ 0 (> 0 unless ``allow_zero``); a massless body has a zero tensor; a zero tensor
+    with mass is a point mass (URDFs give frame links one, e.g. SO-101's 1e-9 kg
+    ``gripper_frame_link``); otherwise the tensor is symmetric, positive definite, and its principal
+    moments obey the triangle inequality I_a ≤ I_b + I_c.
 
     Raises
     ------
@@ -49,6 +50,8 @@ def validate_inertia(name: str, mass: float, tensor: np.ndarray, *, allow_zero: 
         if np.max(np.abs(tensor)) > 0:
             raise InputError(f"{name}: a massless body must have a zero inertia tensor")
         return
+    if not np.any(tensor):
+        return  # a point mass: principal moments 0, 0, 0 (the triangle inequality's limit)
     if np.max(np.abs(tensor - tensor.T)) > _REL_TOL * scale:
         raise InputError(f"{name}: inertia tensor is not symmetric")
     moments = np.linalg.eigvalsh(tensor)

@@ -87,7 +87,8 @@ class RadialRobotMove:
             raise InputError(
                 f"trajectory.kind: {self.kind!r} is not allowed on this robot; radial moves need the "
                 "belt-driven radial arm (two absolute revolute motors and a mimic wrist); give a 'joint' "
-                "move (trajectory.start, .end) or a 'cartesian' one (experiments/ur5_joint_move.toml)"
+                "move (trajectory.start, .end) or a 'cartesian' one (experiments/ur5_joint_move.toml), or "
+                "name no trajectory.kind in a scenario of the robot for its default move (ddrobot info)"
             )
         if robot.lift_motor is None and (self.z_start is not None or self.z_end is not None):
             raise InputError("trajectory.z_start: not allowed; the robot has no Z lift (a prismatic axis)")

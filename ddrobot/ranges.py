@@ -15,6 +15,9 @@ Rules beyond the per-key ranges of :data:`RANGES`:
   workspace, which :func:`scenario_robot` reads from ``robot.urdf``, and so does the mid-stroke radius
   where the flexible modes are set;
 * an encoder with noise has counts, a flexible drive has rotors, a payload with mass has inertia;
+* the robot can be simulated (:func:`ddrobot.defaults.check_simulable`): no torque limit below the
+  gravity load of the move, and (a robot other than the bundled arm) no flexible mode at or above
+  the Nyquist frequency;
 * the move's reference keeps every joint inside the URDF's position, velocity and effort limits
   (:func:`ddrobot.references.check_limits`).
 """
@@ -153,6 +156,8 @@ RANGES: dict[str, Range] = {
     "controller.filter.damping": _pos("", "damping ratio"),
     "controller.notch.center_hz": _pos("Hz"),
     "controller.notch.width_hz": _pos("Hz", "-3 dB width"),
+    "controller.notch.centers_hz": _pos("Hz", "one per motor; [] = every motor at center_hz"),
+    "controller.notch.widths_hz": _pos("Hz", "-3 dB width, one per motor; [] = every motor at width_hz"),
     "controller.feedforward.compliance_s2": _nonneg("s²", "expected twist per unit acceleration; 0 = off"),
     "controller.feedforward.frequency_hz": _pos("Hz", "the controller's estimate of the interfering mode"),
     "controller.feedforward.distal_fraction": Range("", low=0.0, high=1.0, low_open=True, high_open=False,
@@ -186,6 +191,7 @@ PER_MOTOR = (
     "robot.rotor_inertia", "plant.flex.stiffness", "plant.friction.coulomb", "plant.friction.viscous",
     "plant.ripple.amplitude", "plant.disturbance.load_torque", "plant.disturbance.sine_amplitude",
     "plant.torque_limit", "controller.feedforward.compliance_s2", "controller.model.rotor_inertia",
+    "controller.notch.centers_hz", "controller.notch.widths_hz",
 )  # fmt: skip
 # Radii are checked against the workspace of the arm (see check_workspace), not a fixed range.
 RADII = ("trajectory.r_start", "trajectory.r_end", "trajectory.radius")
@@ -196,6 +202,7 @@ BELOW_NYQUIST = (
     "controller.observer.bandwidth_hz",
     "controller.filter.cutoff_hz",
     "controller.notch.center_hz",
+    "controller.notch.centers_hz",
     "plant.disturbance.sine_frequency_hz",
 )
 
@@ -255,6 +262,7 @@ def check(scenario: dict[str, Any]) -> None:
     check_value("controller.rate_hz", scenario["controller"]["rate_hz"], scenario)
     robot = scenario_robot(scenario)
     _check_controller_model(scenario, robot)
+    _check_modes(scenario, robot)
     for key in RANGES:
         if key.startswith("trajectory."):
             continue  # the trajectory builder checks its own keys (they depend on its kind)
@@ -266,6 +274,19 @@ def check(scenario: dict[str, Any]) -> None:
     _check_run(scenario, move)
     _check_reference(scenario, move, robot)
     _check_sim(scenario)
+
+
+def _check_modes(s: dict[str, Any], robot: Any) -> None:
+    """A robot on its own defaults (not the bundled arm, whose values are the paper's or the
+    user's) has no flexible mode at or above the Nyquist frequency
+    (:func:`ddrobot.defaults.check_simulable`); zero or negative rotors are left to
+    :func:`_check_dependent`, which names them."""
+    from ddrobot.defaults import check_simulable, is_bundled
+
+    rotor = s["robot"]["rotor_inertia"]
+    numbers = all(isinstance(v, int | float) and math.isfinite(v) for v in rotor)
+    if not is_bundled(robot) and s["plant"]["flex"]["enabled"] and numbers and all(j > 0 for j in rotor):
+        check_simulable(s, robot)
 
 
 def _check_dependent(s: dict[str, Any]) -> None:
@@ -363,15 +384,19 @@ def _check_reference(s: dict[str, Any], move: Any, robot: Any) -> None:
     rate: one that passed is remembered, so the cases of a sweep or the trials of a tuning that
     share a move pay it once per process.
     """
+    from ddrobot.defaults import check_simulable
     from ddrobot.references import check_limits
 
     rate = s["controller"]["rate_hz"]
-    key = (id(robot), json.dumps(s["trajectory"], sort_keys=True, default=str), rate)
+    key = (id(robot), json.dumps(s["trajectory"], sort_keys=True, default=str), rate,
+           tuple(s["plant"]["torque_limit"]))  # fmt: skip
     if _PASSED_REFERENCES.get(key) is robot:
         _PASSED_REFERENCES.move_to_end(key)
         return
     t = np.arange(int(round(move.duration * rate)) + 1) / rate
-    check_limits(move.sample(t, robot), robot)
+    reference = move.sample(t, robot)
+    check_limits(reference, robot)
+    check_simulable(s, robot, reference, modes=False)
     _PASSED_REFERENCES[key] = robot
     if len(_PASSED_REFERENCES) > PASSED_REFERENCES_KEPT:
         _PASSED_REFERENCES.popitem(last=False)

@@ -22,7 +22,6 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import tomli_w
 
 from controllers import FEEDBACK_VARIANTS
@@ -97,7 +96,9 @@ DEFAULTS: dict[str, Any] = {
         # computation delay); false: the v of the last command, as if the delay were unknown
         "observer": {"bandwidth_hz": 40.0, "damping": 0.7, "delay_aligned": True},
         "filter": {"cutoff_hz": 20.0, "damping": 0.7},
-        "notch": {"center_hz": 330.0, "width_hz": 150.0},  # at the motor-side resonance
+        # at the motor-side resonance; centers_hz/widths_hz: one per motor ([] = every motor at
+        # center_hz/width_hz; a robot other than the bundled arm: each motor's own, ddrobot.defaults)
+        "notch": {"center_hz": 330.0, "width_hz": 150.0, "centers_hz": [], "widths_hz": []},
         # compliance feedforward θr + C θ̈r on the rotor reference: C per motor (s², 0 = off), or
         # from the controller's model with a spring set by its estimate of the mode (frequency_hz)
         # where it reads the spring (reading, as plant.flex.reading)
@@ -281,7 +282,9 @@ def resolve(
     else:
         scenario["robot"]["urdf"] = str(BUNDLED_URDF)
     _controller_urdf(scenario, layers, base_dir)
-    _size_per_motor(scenario, given)
+    model = _size_per_motor(scenario, given)
+    if not _kind_given(layers):
+        _default_move(scenario, model)
     feedback = scenario["controller"]["feedback"]
     if feedback not in FEEDBACK_VARIANTS:
         raise InputError(
@@ -319,25 +322,42 @@ ROTOR_RATIO = 270.0  # link-side inertia over rotor inertia of the Table I arm's
 
 
 def robot_defaults(model: Any) -> dict[str, Any]:
-    """Defaults of a robot other than the bundled arm (ASSUMED, docs/model.md): each rotor
+    """Rigid defaults of a robot other than the bundled arm (ASSUMED, docs/model.md): each rotor
     (kg m², kg on a linear motor) 1/270 of its joint's link-side inertia at the neutral
     configuration, the Table I arm's ratio, so that every drive has the paper's motor-side
     picture; Table I's rotors on a radial arm's two motors; the URDF's effort limit as the torque
-    limit (30 N m, 600 N where it gives none); the URDF's own tool link as the payload."""
-    from ddrobot.model import TABLE_I_ROTOR_INERTIA
+    limit (30 N m, 600 N where it gives none); the URDF's own tool link as the payload
+    (:func:`ddrobot.defaults.robot_defaults`; the drive's and servo's: :func:`ddrobot.defaults.derive`)."""
+    from ddrobot import defaults
 
-    effort = model.joint_limits()[3]
-    prismatic = [kind == "prismatic" for kind in model.joint_kinds]
-    rotor = (np.diag(model.without_rotors().mass_matrix(model.neutral())) / ROTOR_RATIO).tolist()
-    fallback = [600.0 if p else 30.0 for p in prismatic]  # N, N m
-    limit = [float(e) if np.isfinite(e) else f for e, f in zip(effort, fallback, strict=True)]
-    for i, j in zip(model.arm_motors, TABLE_I_ROTOR_INERTIA, strict=False):
-        rotor[i], limit[i] = j, 30.0
-    return {"robot.rotor_inertia": rotor, "plant.torque_limit": limit, "plant.payload.use_urdf": True}
+    return defaults.robot_defaults(model)
 
 
-def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
-    """Every per-motor key sized to the robot's motor count (module docstring)."""
+def _kind_given(layers: list[dict[str, Any]]) -> bool:
+    """Whether a layer names ``trajectory.kind`` (the paper's file does: ``ddrobot simulate``
+    without a scenario runs the paper's radial move, which only the radial arm can)."""
+    return any(isinstance(t := layer.get("trajectory"), dict) and "kind" in t for layer in layers)
+
+
+def _default_move(scenario: dict[str, Any], model: Any) -> None:
+    """A robot that is not the radial arm, in a scenario that names no ``trajectory.kind``: its
+    default joint move (:func:`ddrobot.defaults.default_move`) over ``trajectory.duration_s``,
+    with the scenario's ``settle_s`` and profile keys."""
+    if model.is_radial_arm:
+        return
+    from ddrobot.defaults import default_move
+
+    traj = scenario["trajectory"]
+    move = default_move(model, float(traj.get("duration_s", DEFAULTS["trajectory"]["duration_s"])))
+    for key in RADIAL_DEFAULTS:
+        traj.pop(key, None)
+    traj.update(move)
+
+
+def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> Any:
+    """Every per-motor key sized to the robot's motor count (module docstring), and on a robot
+    other than the bundled arm the defaults derived from it (:func:`ddrobot.defaults.derive`) for
+    the keys not given. Returns the robot (:class:`ddrobot.model.RobotModel`)."""
     from ddrobot.model import RobotModel
     from ddrobot.robots import robot_model_args
 
@@ -351,9 +371,20 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
     except InputError as exc:
         raise InputError(exc.args[0] if str(exc).startswith("robot.") else f"robot.urdf: {exc}") from None
     n = model.nq
-    bundled = model.is_radial_arm and model.nq == 2
+    from ddrobot.defaults import is_bundled
+
+    bundled = is_bundled(model)
     defaults = {} if bundled else robot_defaults(model)
     paper_value = scenario["plant"]["payload"]["use_urdf"] == DEFAULTS["plant"]["payload"]["use_urdf"]
+    from ddrobot.defaults import DERIVED_KEYS
+
+    unset = {key for key in DERIVED_KEYS if key not in given or get(scenario, key) == get(DEFAULTS, key)}
+    notch = scenario["controller"]["notch"]
+    paper_notch = DEFAULTS["controller"]["notch"]
+    if notch["center_hz"] != paper_notch["center_hz"] and "controller.notch.center_hz" in given:
+        unset -= {"controller.notch.centers_hz", "controller.notch.widths_hz"}  # the user's one notch
+    if notch["width_hz"] != paper_notch["width_hz"] and "controller.notch.width_hz" in given:
+        unset -= {"controller.notch.widths_hz"}
     if ("plant.payload.use_urdf" not in given or paper_value) and "plant.payload.use_urdf" in defaults:
         scenario["plant"]["payload"]["use_urdf"] = True
     for key in ranges.PER_MOTOR:
@@ -362,8 +393,9 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
         for part in rest[:-1]:
             node = node[part]
         value = node[rest[-1]]
-        if not value and key in ("plant.flex.stiffness", "controller.model.rotor_inertia"):
-            continue  # [] = from frequency_hz; = robot.rotor_inertia
+        if not value and key in ("plant.flex.stiffness", "controller.model.rotor_inertia",
+                                 "controller.notch.centers_hz", "controller.notch.widths_hz"):
+            continue  # [] = from frequency_hz; = robot.rotor_inertia; = center_hz, width_hz for all
         if value == get(DEFAULTS, key):  # the paper's value, given or not (the paper's file has it)
             given = given - {key}
         if key not in given and key in defaults:
@@ -378,6 +410,21 @@ def _size_per_motor(scenario: dict[str, Any], given: set[str]) -> None:
                 f"({', '.join(model.motor_names)}): give {n} (one per motor) or one for all"
             )
         node[rest[-1]] = value
+    if not bundled:
+        from ddrobot.defaults import derive
+
+        for d in derive(scenario, model):
+            if d.key in unset:
+                _set(scenario, d.key, d.value)
+    return model
+
+
+def _set(scenario: dict[str, Any], key: str, value: Any) -> None:
+    node = scenario
+    *path, last = key.split(".")
+    for part in path:
+        node = node[part]
+    node[last] = value
 
 
 def load(

@@ -182,6 +182,12 @@ def generate(scenario: dict[str, Any], precision: str, servo: Any) -> ExportedSe
         f"void ddr_servo_model(const ddr_real th[{n}], const ddr_real dth[{n}], ddr_real M[{n}][{n}], "
         f"ddr_real h[{n}]);",
     ]
+    if est.notch is None:
+        notch_text = "none,"
+    else:
+        centres = np.broadcast_to(np.asarray(est.notch.center, dtype=float) / (2 * np.pi), (n,))
+        notch_text = "/".join(f"{f:.4g}" for f in centres) if len(set(centres)) > 1 else f"{centres[0]:.4g}"
+        notch_text += " Hz,"
     width = 4 if single else 8
     stack = width * (tick.function.sz_w() + n * (6 + ny + 2 * nx))
     robot = scenario["robot"]
@@ -196,7 +202,7 @@ def generate(scenario: dict[str, Any], precision: str, servo: Any) -> ExportedSe
  *
  * Controller: feedback "{c["feedback"]}", PD {c["pd"]["bandwidth_hz"]:g} Hz (damping {c["pd"]["damping"]:g}),
  *   DOB {dob_text}, observer {c["observer"]["bandwidth_hz"]:g} Hz, filter F {c["filter"]["cutoff_hz"]:g} Hz,
- *   notch {c["notch"]["center_hz"]:g} Hz, delay alignment {delay} periods; precision {precision}.
+ *   notch {notch_text} delay alignment {delay} periods; precision {precision}.
  * The coefficients were computed for a servo rate of {rate:g} Hz (DDR_DT = {1.0 / rate!r} s): call
  * ddr_servo_step at exactly that rate; another rate needs a new export.
  *

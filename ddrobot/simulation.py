@@ -286,7 +286,10 @@ def simulate(
     sim_time = float(arrays["t"][-1])
     metrics = {
         "feedback": c["feedback"],
-        **compute_metrics(arrays, move.duration, scenario["plant"]["wafer_friction"]),
+        **compute_metrics(
+            arrays, move.duration, scenario["plant"]["wafer_friction"],
+            scenario["metrics"]["settle_band_m"], scenario["metrics"]["slip_margin"],
+        ),  # fmt: skip
         "diverged": diverged_at is not None,
         "diverged_at_s": diverged_at,
         "stopped_on_saturation_at_s": saturated_at,

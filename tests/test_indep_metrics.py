@@ -197,3 +197,18 @@ def test_saturation_fraction():
     np.testing.assert_allclose(m["saturated_fraction"], [0.025, 0.0], rtol=1e-15)
     m = compute_metrics(base_log(), move_end_s=1.0, wafer_friction=0.3)
     assert m["saturated"] is False and m["saturated_fraction"] == [0.0, 0.0]
+
+
+def test_simulate_reads_the_settle_band_and_the_slip_margin_of_the_scenario() -> None:
+    """``metrics.settle_band_m`` and ``metrics.slip_margin`` reach the metrics of a run: a wider band
+    is entered no later, and the margin asked is the one set (the effect shown on the same run)."""
+    from ddrobot import scenario as sc
+    from ddrobot.simulation import simulate
+
+    short = {"trajectory.duration_s": 0.4, "trajectory.settle_s": 0.3}
+    tight = simulate(sc.resolve(None, short), keep_timeseries=False).metrics
+    wide = simulate(sc.resolve(None, {**short, "metrics.settle_band_m": 1e-3, "metrics.slip_margin": 0.1}),
+                    keep_timeseries=False).metrics  # fmt: skip
+    assert (tight["settle_band_m"], wide["settle_band_m"]) == (1e-5, 1e-3)
+    assert (tight["slip_margin_required"], wide["slip_margin_required"]) == (0.02, 0.1)
+    assert wide["band_move_and_settle_time_s"] < tight["band_move_and_settle_time_s"]

@@ -302,7 +302,10 @@ def servo_model(sk: ServoKernel) -> ServoModel:
 
     est_c, dob_c = coefficients(est_mask, 0), coefficients(dob_mask, n_est)
     gains = n_est + n_dob
-    kp, kd, limit = (lambda i, row=row: p[gains + row * n + i] for row in (k.S_KP, k.S_KD, k.S_LIMIT))
+
+    def gain(row: int, i: int) -> ca.SX:  # kp (1/s²), kd (1/s), limit (N m) of motor i
+        return p[gains + row * n + i]
+
     v, feedback, estimates, x_est_new = [], [], [], []
     for i in range(n):
         ch = 0 if est_mask.shape[0] == 1 else i
@@ -313,7 +316,7 @@ def servo_model(sk: ServoKernel) -> ServoModel:
         vel = out[nx + select]
         feedback.append(vel)
         error, rate_error = ref[i] - theta[i], ref[n + i] - vel
-        v.append(ref[2 * n + i] + kp(i) * error + kd(i) * rate_error)
+        v.append(ref[2 * n + i] + gain(k.S_KP, i) * error + gain(k.S_KD, i) * rate_error)
     d_hat, x_dob_new = [0.0] * n, [x_dob[i] for i in range(n)]
     if has_dob:
         for i in range(n):
@@ -329,11 +332,11 @@ def servo_model(sk: ServoKernel) -> ServoModel:
         for j in range(n):
             acc = acc + m[i, j] * v[j]
         tau.append(acc + nle[i])
-        saturated.append(ca.fabs(tau[i]) > limit(i))
+        saturated.append(ca.fabs(tau[i]) > gain(k.S_LIMIT, i))
     any_saturated = saturated[0]
     for s in saturated[1:]:
         any_saturated = ca.logic_or(any_saturated, s)
-    clipped = [ca.fmin(ca.fmax(tau[i], -limit(i)), limit(i)) for i in range(n)]
+    clipped = [ca.fmin(ca.fmax(tau[i], -gain(k.S_LIMIT, i)), gain(k.S_LIMIT, i)) for i in range(n)]
     v_clipped = _solve(m, [clipped[i] - nle[i] for i in range(n)])  # M v = τ − h of the clipped τ
     tau_out = [ca.if_else(any_saturated, clipped[i], tau[i]) for i in range(n)]
     v_out = [ca.if_else(any_saturated, v_clipped[i], v[i]) for i in range(n)]

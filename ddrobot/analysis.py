@@ -42,13 +42,14 @@ from scipy import signal
 from controllers import FEEDBACK_VARIANTS, DiscreteSystem
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
+from ddrobot.disk import disk_figures, disk_margin_multiloop, disk_margin_siso
 from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.margins import frd_margins
 from ddrobot.plant import Friction, LoadDisturbance
 from ddrobot.references import LIMIT_MARGIN
 from ddrobot.results import write_json
-from ddrobot.simulation import build_feedforward, build_plant, build_robot, build_servo
+from ddrobot.simulation import build_feedforward, build_plant, build_robot, build_servo, filters_reference
 
 __all__ = [
     "ESTIMATE_NAMES",
@@ -67,8 +68,10 @@ __all__ = [
     "loop_analysis",
     "linear_system",
     "loop_figures",
+    "disk_margins_of",
     "loop_margins",
     "loop_margins_of",
+    "loop_matrix",
     "loop_response",
     "operating_point",
     "pole_summary",
@@ -267,6 +270,9 @@ class LinearLoop(NamedTuple):
     kd: np.ndarray  # (n,) 1/s
     feedforward: np.ndarray  # (n, n) s²: the compliance feedforward C of the rotor reference
     point: str = "wafer"  # what ``jacobian`` moves: "wafer" (the radial arm) or "tool" (any robot)
+    # controller.filter.on_reference on a filtered-feedback loop: the low-pass F the D term's θ̇r
+    # passes through (its discrete system); None: θ̇r enters unfiltered
+    reference_filter: DiscreteSystem | None = None
 
     @property
     def closed(self) -> np.ndarray:
@@ -317,7 +323,9 @@ def linear_system(
         jacobian, point = model.jacobian(lin["theta0"]), "wafer"
     else:
         jacobian, point = _tool_jacobian(model, lin["theta0"]), "tool"
-    return LinearLoop(a, b, cmd, load, reference, link, jacobian, servo.dt, v_input, kp, kd, ff, point)
+    velocity_filter = servo.estimator.lowpass.discrete if filters_reference(scenario["controller"]) else None
+    return LinearLoop(a, b, cmd, load, reference, link, jacobian, servo.dt, v_input, kp, kd, ff, point,
+                      velocity_filter)  # fmt: skip
 
 
 def linear_loop(scenario: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -437,6 +445,65 @@ def loop_margins_of(
     return responses, {key: [m[key] for m in per_motor] for key in per_motor[0]}
 
 
+def loop_matrix(loop: LinearLoop, freqs_hz: np.ndarray) -> np.ndarray:
+    """The multiloop transfer L(e^{jωT}) = −C (zI − A)⁻¹ B, broken at every motor's torque command
+    at once (negative-feedback convention: the loop is closed by det(I + L) = 0), shape (F, n, n)
+    [frequency, command, input], at ``freqs_hz`` (Hz). Its diagonal entry i with the other loops
+    closed is :func:`loop_response` of motor i."""
+    eye = np.eye(len(loop.a))
+    z = np.exp(2j * np.pi * np.asarray(freqs_hz, dtype=float) * loop.dt)
+    out = np.empty((len(z), loop.b.shape[1], loop.b.shape[1]), dtype=complex)
+    for start in range(0, len(z), 256):  # batched solves, a bounded stack of matrices
+        zz = z[start : start + 256, None, None]
+        x = np.linalg.solve(zz * eye - loop.a, np.broadcast_to(loop.b, (len(zz), *loop.b.shape)))
+        out[start : start + len(zz)] = -(loop.c @ x)
+    return out
+
+
+def disk_margins_of(
+    loop: LinearLoop, freqs_hz: np.ndarray, responses: list[np.ndarray] | None = None, refine: int = 401
+) -> dict[str, Any]:
+    """Balanced (skew σ = 0) disk margins of the loop cut at the torque commands
+    (:mod:`ddrobot.disk`): ``loop_at_a_time``, a list per motor (that loop perturbed, the others
+    closed and nominal: α = 1 / max_ω |S_i − 1/2|, S_i = 1 / (1 + L_i) of :func:`loop_response`,
+    or of ``responses`` if given), and ``multiloop`` (every loop perturbed at once, independently:
+    α = 1 / max_ω μ̄(S − I/2), S = (I + L)⁻¹ of :func:`loop_matrix`, μ̄ the D-scaled upper bound,
+    so α is conservative for more than three motors), each minimum refined on ``refine`` points
+    between the neighbours of its worst sample (0: none). Each is :func:`ddrobot.disk.disk_figures`:
+    ``alpha``, gain factors ``gain_lower``/``gain_upper`` and in dB, ``phase_deg``, ``at_hz``.
+    ``stable`` is False (and every margin zero) for a linearly unstable closed loop."""
+    freqs = np.asarray(freqs_hz, dtype=float)
+    n = loop.b.shape[1]
+    stable = bool(np.abs(scipy.linalg.eigvals(loop.closed)).max() < 1.0)
+    if not stable:
+        none = disk_figures(0.0)
+        return {"skew": 0.0, "stable": False, "loop_at_a_time": [dict(none) for _ in range(n)],
+                "multiloop": none}  # fmt: skip
+    if responses is None:
+        responses = [loop_response(loop.a, loop.b, loop.c, loop.dt, m, freqs) for m in range(n)]
+
+    def near(at_hz: float) -> np.ndarray:  # a dense grid between the neighbours of the worst sample
+        k = int(np.argmin(np.abs(freqs - at_hz)))
+        return np.linspace(freqs[max(k - 1, 0)], freqs[min(k + 1, len(freqs) - 1)], refine)
+
+    each = []
+    for m, h in enumerate(responses):
+        alpha, at = disk_margin_siso(h, freqs)
+        if refine:
+            dense = near(at)
+            h_dense = loop_response(loop.a, loop.b, loop.c, loop.dt, m, dense)
+            alpha, at = min((alpha, at), disk_margin_siso(h_dense, dense))
+        each.append(disk_figures(alpha, at))
+
+    def multiloop(grid: np.ndarray) -> tuple[float, float]:
+        return disk_margin_multiloop(np.linalg.inv(np.eye(n)[None] + loop_matrix(loop, grid)), grid)
+
+    alpha, at = multiloop(freqs)
+    if refine:
+        alpha, at = min((alpha, at), multiloop(near(at)))
+    return {"skew": 0.0, "stable": True, "loop_at_a_time": each, "multiloop": disk_figures(alpha, at)}
+
+
 def _num(value: float | None, spec: str) -> str:
     return "none" if value is None else format(value, spec)
 
@@ -499,6 +566,7 @@ def loop_figures(
     folder: Path,
     margins: dict[str, dict[str, list[Any]]] | None = None,
     motors: Motors | None = None,
+    disks: dict[str, dict[str, Any]] | None = None,
 ) -> None:
     """loop.png (Bode of L at ``motors.shown``, motor 1 by default, gain crossovers marked; with
     ``margins`` from :func:`loop_margins` per variant, the phase and gain margins in the legend and
@@ -512,7 +580,8 @@ def loop_figures(
     motors = Motors.default(n) if motors is None else motors
     k_m = motors.shown
     rows = len(responses) + 1
-    fig = plt.figure(figsize=(max(8.0, 2.0 + 1.25 * n), 6.5 + (0.3 * rows + 0.4 if margins else 0.0)))
+    width = max(8.0, 2.0 + 1.25 * n) if not disks else max(11.0, 2.0 + 2.6 * (n + 1))
+    fig = plt.figure(figsize=(width, 6.5 + (0.3 * rows + 0.4 if margins else 0.0)))
     heights = [3.0, 3.0] + ([0.3 * rows + 0.4] if margins else [])
     grid = fig.add_gridspec(len(heights), 1, height_ratios=heights)
     mag = fig.add_subplot(grid[0])
@@ -544,14 +613,23 @@ def loop_figures(
     if margins is not None:
         table = fig.add_subplot(grid[2])
         table.axis("off")
-        cells = [[f"{_num(m['phase_deg'][i], '.0f')}° / {_num(m['gain_db'][i], '.1f')} dB" for i in range(n)]
-                 for m in margins.values()]  # fmt: skip
-        heads = [f"motor {i + 1}" for i in range(n)]
+
+        def disk(d: dict[str, Any]) -> str:
+            return f"disk ±{_num(d['phase_deg'], '.0f')}°, ±{_num(d['gain_upper_db'], '.1f')} dB"
+
+        cells = [[f"{_num(m['phase_deg'][i], '.0f')}° / {_num(m['gain_db'][i], '.1f')} dB"
+                  + (f"; {disk(disks[name]['loop_at_a_time'][i])}" if disks else "") for i in range(n)]
+                 + ([disk(disks[name]["multiloop"])] if disks else [])
+                 for name, m in margins.items()]  # fmt: skip
+        heads = [f"motor {i + 1}" for i in range(n)] + (["all loops at once"] if disks else [])
         drawn = table.table(cellText=cells, rowLabels=list(margins), colLabels=heads, cellLoc="center",
                             bbox=[0.0, 0.0, 1.0, 1.0])  # fmt: skip
         drawn.auto_set_font_size(False)
         drawn.set_fontsize(7)
-        table.set_title("phase margin / gain margin (up) per motor, loop broken at that motor", fontsize=8)
+        title = "phase margin / gain margin (up) per motor, loop broken at that motor"
+        if disks:
+            title += "; balanced disk margins (phase, gain), that loop / every loop perturbed"
+        table.set_title(title, fontsize=8)
     _save(fig, folder / "loop.png")
     shown = [name for name in ("model-correction", "conventional") if name in responses]
     rows_s, cols = _grid(n)
@@ -680,7 +758,8 @@ def tracking_response(
 
     The reference path as the servo runs it: computed torque with the acceleration and velocity
     feedforward of θr and the compliance feedforward θr,rotor = θr + C θ̈r (``compliance``, s²;
-    default the loop's own ``feedforward``), so v gets (Kp + jω Kd − ω²)(I − ω² C) θr. Returns
+    default the loop's own ``feedforward``), so v gets (Kp + jω Kd − ω²)(I − ω² C) θr, with Kd
+    times F(e^{jωT}) where the loop filters its reference velocity (``reference_filter``). Returns
     ``link`` (F, n, n) complex, the link-side error θr − θlink per unit reference [frequency,
     error motor, reference motor], and ``wafer`` (F, n) m/rad, the wafer error's magnitude per unit
     reference on each motor (the Jacobian at the configuration; ``tool``, the tool's, on a robot
@@ -695,7 +774,10 @@ def tracking_response(
     w = 2 * np.pi * freqs
     z = np.exp(1j * w * loop.dt)
     eye_x, eye_n = np.eye(len(loop.a)), np.eye(n)
-    law = loop.kp[None, :] + 1j * w[:, None] * loop.kd[None, :] - (w**2)[:, None]  # (F, n)
+    kd = np.broadcast_to(loop.kd[None, :], (len(w), n)).astype(complex)
+    if loop.reference_filter is not None:  # the D term's θ̇r through F (controller.filter.on_reference)
+        kd = kd * np.broadcast_to(loop.reference_filter.frequency_response(w)[:, 0, 0, :].T, (len(w), n))
+    law = loop.kp[None, :] + 1j * w[:, None] * kd - (w**2)[:, None]  # (F, n)
     shift = eye_n[None] - (w**2)[:, None, None] * c[None]  # (F, n, n): I − ω² C
     drive = np.einsum("xn,fn,fnm->fxm", loop.v_input, law, shift)
     x = np.linalg.solve(z[:, None, None] * eye_x - loop.closed, drive)
@@ -1008,7 +1090,8 @@ def loop_analysis(
 
     Writes poles.png, loop.png, sensitivity.png, compliance.png, steps.png and tracking.png into
     ``folder`` and
-    returns the parts of analysis.json: ``loop``, ``margins``, ``sensitivity``, ``compliance``,
+    returns the parts of analysis.json: ``loop``, ``margins``, ``disk_margins``
+    (:func:`disk_margins_of`), ``sensitivity``, ``compliance``,
     ``load_step``, ``reference_step`` and ``tracking`` (units in the keys; per variant, lists per
     motor; a prismatic motor's in m and N where the keys say rad and N m). The wafer's figures are
     the radial arm's; on another robot the tool frame's position takes their place (``tool_*``) and
@@ -1021,7 +1104,7 @@ def loop_analysis(
     motors = Motors.of(model)
     point = operating_point(model, **where)
     poles, loops, responses, stiffness, compliances, loads, references = {}, {}, {}, {}, {}, {}, {}
-    radial_steps, load_curves, tracking, tracking_summary = {}, {}, {}, {}
+    radial_steps, load_curves, tracking, tracking_summary, disks = {}, {}, {}, {}, {}
     p = "wafer" if model.is_radial_arm else "tool"
     for fb in FEEDBACK_VARIANTS:
         system = linear_system(sc.resolve(scenario, {"controller.feedback": fb}), **where)
@@ -1055,6 +1138,7 @@ def loop_analysis(
         }
         poles[fb] = scipy.linalg.eigvals(system.closed)
         responses[fb], loops[fb] = loop_margins_of(system, freqs, refine)
+        disks[fb] = disk_margins_of(system, freqs, responses[fb], refine)
         n = len(system.link)
         tracking[fb] = {"with": tracking_response(system, freqs),
                         "without": tracking_response(system, freqs, compliance=np.zeros((n, n)))}  # fmt: skip
@@ -1068,7 +1152,7 @@ def loop_analysis(
             f"{p}_m_per_rad": None if unstable else at[p].tolist(),
         }
     _pole_figure(poles, folder / "poles.png")
-    loop_figures(responses, freqs, folder, loops, motors)
+    loop_figures(responses, freqs, folder, loops, motors, disks)
     short = point.description.removeprefix("at rest ")
     mid = point.source == "radius" and point.radius == MID_STROKE_RADIUS
     where_text = "closed loop, " + ("mid-stroke" if mid else short if len(short) < 60 else "at rest")
@@ -1089,6 +1173,9 @@ def loop_analysis(
         "margins": {
             fb: {k: m[k] for k in MARGIN_KEYS} for fb, m in loops.items()
         },  # per variant, per motor: dB, dB, deg, ms, Hz, Hz, Hz, min |1 + L|; broken at the torque
+        # balanced (σ = 0) disk margins per variant: loop_at_a_time (per motor) and multiloop (every
+        # loop perturbed at once): alpha, gain factors and dB (lower, upper), phase_deg, at_hz
+        "disk_margins": disks,
         "sensitivity": {
             fb: {"peak_db": m["sensitivity_peak_db"], "peak_hz": m["sensitivity_peak_hz"],
                  "complementary_peak_db": m["complementary_peak_db"]}

@@ -329,12 +329,28 @@ def study_headline(studies: dict[str, Any]) -> list[str]:
                 and s["claims"].get(key, {}).get("peak_holds")]
         for place, key in PLACE_KEYS.items()
     }  # fmt: skip
+    filtered = any(s.get("reference_filtered") for s in studies.values())
     lines.append(
         f"Under {len(studies)} combinations of protocol (paper / engineer: compliance feedforward for every "
-        "loop) and reading of the 22 Hz mode (drive / distal), the order-of-magnitude claim holds "
+        "loop), reading of the 22 Hz mode (drive / distal)"
+        + (" and reference velocity (unfiltered, the paper's; filtered-reference: through the same F as the "
+           "measured velocity in the conventional and notch loops)" if filtered else "")
+        + ", the order-of-magnitude claim holds "
         + "; ".join(f"{PLACE_LABELS[p]} under {_join(k)}" for p, k in held.items())
         + "."
-    )
+    )  # fmt: skip
+    rotor = {
+        k: s["claims"]["tracking_improvement"]["rms"]
+        for k, s in studies.items() if s.get("reference_filtered") and "tracking_improvement" in s["claims"]
+    }  # fmt: skip
+    if rotor:
+        lines.append(
+            "With the reference velocity filtered like the measured one (a drive engineer's conventional "
+            "loop, controller.filter.on_reference), shared gains, rotor RMS conventional / model correction "
+            "(motor 1, 2): "
+            + ", ".join(f"{k.removesuffix('/filtered-reference')} {_x(v)}" for k, v in rotor.items())
+            + "."
+        )  # fmt: skip
     wafer = {
         k: s["claims"]["tracking_improvement_wafer"]["rms"]
         for k, s in studies.items() if "tracking_improvement_wafer" in s["claims"]

@@ -312,6 +312,20 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
             f"{num(m['lower_phase_crossover_hz'], '.1f')} Hz; "
             f"delay {num(m['delay_ms'], '.2f')} ms; Ms {num(s['peak_db'], '.1f')} dB{unstable}"
         )
+    print("balanced disk margins (gain and phase at once; skew 0): each loop perturbed alone, the others "
+          "closed | every loop perturbed at once:")  # fmt: skip
+
+    def disk(x: dict) -> str:
+        gain = "gain 0..inf" if x["gain_upper_db"] is None else f"±{x['gain_upper_db']:.2f} dB"
+        return f"±{x['phase_deg']:.1f}° {gain}"
+
+    for name, d in summary.get("disk_margins", {}).items():
+        if not d["stable"]:
+            print(f"{name:<17} none (closed loop UNSTABLE)")
+            continue
+        ml = d["multiloop"]
+        each = ", ".join(disk(x) for x in d["loop_at_a_time"])
+        print(f"{name:<17} {each} | {disk(ml)} (at {ml['at_hz']:.1f} Hz)")
     for name, marks in summary["estimators_with_model_error"].items():
         at = marks["5_hz"]
         print(

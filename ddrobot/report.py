@@ -216,6 +216,16 @@ def _servo_section(
         load, ref = servo["load_step"][name], servo["reference_step"][name]
         radial = ref["radial"]
         stable = loops.get(name, {}).get("stable", True)
+        disk = (servo.get("disk_margins") or {}).get(name)
+        if disk is None:
+            disks = "—"
+        elif not disk["stable"]:
+            disks = "none (unstable)"
+        else:
+            pair, at_once = "±{}° ±{} dB".format, disk["loop_at_a_time"]
+            each = ", ".join(pair(fmt(x["phase_deg"]), fmt(x["gain_upper_db"])) for x in at_once)
+            ml = disk["multiloop"]
+            disks = f"{each} | {pair(fmt(ml['phase_deg']), fmt(ml['gain_upper_db']))}"
         rows.append([
             html.escape(name) + ("" if stable else " (unstable)"), fmt(m["phase_deg"]), fmt(m["gain_db"]),
             fmt(m.get("gain_reduction_db")), fmt(m["delay_ms"]),
@@ -225,12 +235,14 @@ def _servo_section(
             f"{fmt(load['peak_time_ms'])} ms, {fmt(load['settling_time_ms'])} ms",
             "unstable" if ref["unstable"] else f"{fmt(radial['overshoot_pct'], digits=2)} %, "
             f"{fmt(radial['rise_time_ms'])} ms, {fmt(radial['settling_time_ms'])} ms",
+            disks,
         ])  # fmt: skip
     head = ["feedback", "phase margin [deg]", "gain margin up [dB]", "gain margin down [dB]",
             "delay margin [ms]", "gain crossover [Hz]",
             "Ms [dB]", "Mt [dB]", "wafer compliance peak [µm/(N m)]",
             "1 N m load step: wafer peak, time, settling (5 %)",
-            "radial step: overshoot, rise 10–90 %, settling (2 %)"]  # fmt: skip
+            "radial step: overshoot, rise 10–90 %, settling (2 %)",
+            "disk margins (phase, gain): each loop alone | all loops at once"]  # fmt: skip
     shown = ("loop", "sensitivity", "compliance", "steps", "tracking")
     images = "".join(_image(folder, fig[k]) for k in shown if k in fig)
     return (
@@ -239,7 +251,10 @@ def _servo_section(
         "response; gain margin up and down: the gain increase and decrease that reach −1 at the upper "
         "and lower −180° crossings, as the flexible modes make these loops conditionally stable; an "
         "unstable loop's margins describe its crossings only); Ms and Mt: the peaks of S = 1/(1 + L) "
-        "and T = L/(1 + L); compliance: link-side load "
+        "and T = L/(1 + L); disk margins: balanced (skew 0) disks of simultaneous gain and phase change, "
+        "α = 1/max_ω |S_i − 1/2| with one loop perturbed and the others closed, and α = 1/max_ω μ(S − I/2) "
+        "with every loop perturbed at once (D-scaled upper bound; gain ±20 log10((1 + α/2)/(1 − α/2)) dB, "
+        "phase ±2 atan(α/2)); compliance: link-side load "
         "torque to the wafer; steps: the linearized closed loop, no feedforward (the tests hold it to a "
         "small simulated step within 0.2 % of the step). <code>ddrobot analyze</code> adds the tuning "
         "guidance for a scenario.</p>" + table(head, rows) + images
@@ -324,7 +339,8 @@ def _studies_section(studies: dict[str, Any] | None) -> str:
                      wafer])  # fmt: skip
         fair = st.get("fair_comparison") or {}
         conv, mc = fair.get("conventional") or {}, fair.get("model-correction") or {}
-        missing = "none admissible" if fair else "not run (--quick)"
+        missing = "not run (shared gains only)" if st.get("reference_filtered") else "not run (--quick)"
+        missing = "none admissible" if fair else missing
         points = [
             (_grid_point(f["best"]) + (" (grid edge)" if f.get("best_on_grid_edge") else "")) if f.get("best")
             else missing
@@ -334,7 +350,8 @@ def _studies_section(studies: dict[str, Any] | None) -> str:
                           fmt(conv.get("wafer_ratio_best_vs_best"))])  # fmt: skip
         robust = st.get("robust_tuning")
         if robust is None:
-            robust_rows.append([html.escape(key), "no tuning result", "", "", ""])
+            why = "not tuned (shared gains only)" if st.get("reference_filtered") else "no tuning result"
+            robust_rows.append([html.escape(key), why, "", "", ""])
             continue
         names = list(robust["variants"])
         cells = ", ".join(
@@ -370,7 +387,11 @@ def _studies_section(studies: dict[str, Any] | None) -> str:
         "engineer's (the rotor reference leads by the expected twist C θ̈r, C from the controller's model and "
         "its spring estimate, for every loop) — and two readings of the 22 Hz mode: the drive's locked-rotor "
         "mode (an anti-resonance at the encoder) and a distal mode the encoder sees as a resonance "
-        "(docs/plant.md). "
+        "(docs/plant.md). Each combination also runs with the reference velocity through the same "
+        "low-pass F as the measured velocity in the conventional and notch loops (<code>filtered-reference"
+        "</code>, <code>controller.filter.on_reference</code>: the D term then compares like with like, as a "
+        "drive engineer would build it; model correction, observer and raw are unchanged), at the shared "
+        "gains only. "
         "Ratios are conventional / model correction; the claim needs ≥ "
         f"{THRESHOLDS['tracking_rms']:g}× RMS and ≥ {THRESHOLDS['tracking_peak']:g}× peak.</p>"
         + table(head, rows, left=(0, 1))

@@ -385,6 +385,11 @@ STUDY_TUNINGS = {  # the shipped `ddrobot tune` result of each combination (expe
 }
 
 
+FILTERED_REFERENCE = {"controller.filter.on_reference": True}  # issue 31: a drive engineer's baseline
+ERROR_KEYS = ("tracking_error_rms", "link_tracking_error_rms", "wafer_error_rms_m", "diverged")
+FILTERED_VARIANTS = ("conventional", "notch")  # the variants the key acts on (simulation.FILTERED_FEEDBACK)
+
+
 def combination_of(scenario: dict[str, Any]) -> tuple[str, str]:
     """The (protocol, reading) a scenario is run under: ``engineer`` with compliance feedforward."""
     ff = scenario["controller"]["feedforward"]
@@ -392,15 +397,23 @@ def combination_of(scenario: dict[str, Any]) -> tuple[str, str]:
     return protocol, scenario["plant"]["flex"]["reading"]
 
 
-def study_base(base: dict[str, Any], protocol: str, reading: str) -> dict[str, Any]:
-    """``base`` (the paper's scenario) under one protocol and one reading of the interfering mode."""
+def study_base(base: dict[str, Any], protocol: str, reading: str, filtered: bool = False) -> dict[str, Any]:
+    """``base`` (the paper's scenario) under one protocol and one reading of the interfering mode,
+    the reference velocity unfiltered (the paper's) or, ``filtered``, through the loop's own F
+    (``controller.filter.on_reference``, issue 31)."""
     plain = {"controller.feedforward.from_model": False, "controller.feedforward.compliance_s2": 0.0,
-             "plant.flex.reading": "drive", "controller.feedforward.reading": "drive"}  # fmt: skip
+             "plant.flex.reading": "drive", "controller.feedforward.reading": "drive",
+             "controller.filter.on_reference": filtered}  # fmt: skip
     return sc.resolve(base, {**plain, **PROTOCOLS[protocol][1], **READINGS[reading][1]})
 
 
-def _study_key(protocol: str, reading: str) -> str:
-    return f"{protocol}/{reading}"
+def _study_key(protocol: str, reading: str, filtered: bool = False) -> str:
+    return f"{protocol}/{reading}" + ("/filtered-reference" if filtered else "")
+
+
+def _is_own(base: dict[str, Any], protocol: str, reading: str) -> bool:
+    """The main reproduction runs this (unfiltered) combination: the base's own."""
+    return (protocol, reading) == combination_of(base) and not base["controller"]["filter"]["on_reference"]
 
 
 def study_jobs(base: dict[str, Any], quick: bool = False) -> list[Job]:
@@ -408,7 +421,11 @@ def study_jobs(base: dict[str, Any], quick: bool = False) -> list[Job]:
     base's own (:func:`combination_of`; the main reproduction runs it)."""
     jobs = []
     for protocol, reading in STUDY_TUNINGS:
-        if (protocol, reading) == combination_of(base):  # the main reproduction runs it
+        # the filtered-reference baseline: the two loops the key acts on (the others are the same runs)
+        key, scenario = _study_key(protocol, reading, True), study_base(base, protocol, reading, True)
+        jobs += [Job(f"study:{key}|{v}", sc.resolve(scenario, {"controller.feedback": v}))
+                 for v in FILTERED_VARIANTS]  # fmt: skip
+        if _is_own(base, protocol, reading):  # the main reproduction runs it
             continue
         key, scenario = _study_key(protocol, reading), study_base(base, protocol, reading)
         jobs += [Job(f"study:{key}|{v}", sc.resolve(scenario, {"controller.feedback": v})) for v in VARIANTS]
@@ -436,7 +453,11 @@ def study_summary(
     base: dict[str, Any],
     main: dict[str, Any],
 ) -> dict[str, Any]:
-    """The claims, best-vs-best and robustly tuned rows of every protocol × reading combination.
+    """The claims, best-vs-best and robustly tuned rows of every protocol × reading combination, and
+    of each with the reference velocity filtered (``<protocol>/<reading>/filtered-reference``: the
+    conventional and notch runs with ``controller.filter.on_reference``, the other variants the
+    unfiltered combination's own runs, as the key does not act on them; no fair grid or robust
+    tuning of their own: those rows are null).
 
     ``main``: the main reproduction's variants, fair comparison and robust tuning (the base's own
     combination).
@@ -444,7 +465,7 @@ def study_summary(
     out: dict[str, Any] = {}
     for protocol, reading in STUDY_TUNINGS:
         key = _study_key(protocol, reading)
-        if (protocol, reading) == combination_of(base):
+        if _is_own(base, protocol, reading):
             variants, fair, robust = main["variants"], main["fair"], main["robust"]
         else:
             variants = {v: results[f"study:{key}|{v}"] for v in VARIANTS}
@@ -484,6 +505,22 @@ def study_summary(
             "fair_comparison": fair,
             "robust_tuning": robust,
             "robust_cases": _case_table(robust),
+            "reference_filtered": False,
+        }
+        filtered = {**variants, **{v: results[f"study:{_study_key(protocol, reading, True)}|{v}"]
+                                   for v in FILTERED_VARIANTS}}  # fmt: skip
+        out[_study_key(protocol, reading, True)] = {
+            **out[key],
+            "label": out[key]["label"] + "; reference velocity through the loop's F",
+            "overrides": {**out[key]["overrides"], **FILTERED_REFERENCE},
+            "errors": {v: {k: filtered[v].get(k) for k in ERROR_KEYS} for v in VARIANTS},
+            "claims": evaluate_claims(
+                filtered["conventional"], filtered["model-correction"], filtered["raw"]
+            ),
+            "fair_comparison": None,
+            "robust_tuning": None,
+            "robust_cases": [],
+            "reference_filtered": True,
         }
     for reading in READINGS:
         _best_of_both(out[_study_key("engineer", reading)], out[_study_key("paper", reading)])

@@ -95,7 +95,9 @@ DEFAULTS: dict[str, Any] = {
         # delay_aligned: the observers get the v of the torque the plant receives (a drive knows its
         # computation delay); false: the v of the last command, as if the delay were unknown
         "observer": {"bandwidth_hz": 40.0, "damping": 0.7, "delay_aligned": True},
-        "filter": {"cutoff_hz": 20.0, "damping": 0.7},
+        # on_reference: the reference velocity θ̇r through the same low-pass F as the measured one,
+        # for the loops whose feedback is filtered (conventional, notch; a no-op for the others)
+        "filter": {"cutoff_hz": 20.0, "damping": 0.7, "on_reference": False},
         # at the motor-side resonance; centers_hz/widths_hz: one per motor ([] = every motor at
         # center_hz/width_hz; a robot other than the bundled arm: each motor's own, ddrobot.defaults)
         "notch": {"center_hz": 330.0, "width_hz": 150.0, "centers_hz": [], "widths_hz": []},

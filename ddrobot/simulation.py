@@ -181,6 +181,36 @@ def _per_motor(table: dict[str, Any], name: str) -> float | np.ndarray:
     return float(values[0]) if len(set(values)) == 1 else np.asarray(values, dtype=float)
 
 
+FILTERED_FEEDBACK = ("conventional", "notch")  # the variants whose velocity feedback ends in F
+
+
+def filters_reference(controller: dict[str, Any]) -> bool:
+    """Whether ``controller.filter.on_reference`` acts on this controller: it is set and the feedback
+    is one of :data:`FILTERED_FEEDBACK` (for model correction, the observer and raw it is a no-op)."""
+    on = bool(controller["filter"].get("on_reference", False))
+    return on and controller["feedback"] in FILTERED_FEEDBACK
+
+
+def reference_velocity(scenario: dict[str, Any], dtheta_ref: np.ndarray) -> np.ndarray:
+    """The reference velocity the servo's D term compares with its feedback, rad/s, shape (N, n).
+
+    With ``controller.filter.on_reference`` on a filtered-feedback loop (conventional, notch) the
+    sampled θ̇r passes through the same discrete low-pass F as the measured velocity (the
+    estimator's :class:`~controllers.LowPassFilter`: cut-off, damping and rate of
+    ``controller.filter``), started at rest at θ̇r[0]; otherwise ``dtheta_ref`` unchanged. F is
+    linear and time-invariant and θ̇r is known before the run, so filtering the whole sequence
+    here equals filtering it inside each servo tick (sample k of the output depends on samples
+    0..k only): the tick, the kernels, the generated engine and the exported C are unchanged, and
+    a drive using this feeds its servo the filtered θ̇r. On the notch loop only F is applied (the
+    notch has unity gain at DC and far from its centre, where θ̇r lives).
+    """
+    c = scenario["controller"]
+    if not filters_reference(c):
+        return dtheta_ref
+    lowpass = LowPassFilter(HZ * c["filter"]["cutoff_hz"], c["filter"]["damping"], 1.0 / c["rate_hz"])
+    return lowpass.run(np.asarray(dtheta_ref, dtype=float))
+
+
 @dataclass(frozen=True)
 class RunResult:
     """A finished run: metrics (plain data), the per-tick time series and the resolved scenario."""
@@ -248,7 +278,9 @@ def simulate(
     rotor = build_feedforward(scenario, servo.motion.dynamics).rotor_reference(
         ref.theta, ref.dtheta, ref.ddtheta, dt
     )
-    command = dataclasses.replace(ref, theta=rotor[0], dtheta=rotor[1], ddtheta=rotor[2])
+    # issue 31 (controller.filter.on_reference): the D term's reference velocity through the same F
+    command = dataclasses.replace(ref, theta=rotor[0], dtheta=reference_velocity(scenario, rotor[1]),
+                                  ddtheta=rotor[2])  # fmt: skip
     rules = StopRules(sim["max_velocity"], sim["max_twist"], sim["stop_on_saturation"])
     loop_args = {"plant": plant, "servo": servo, "encoder": encoder, "ref": command, "dt": dt,
                  "delay": c["delay_samples"], "rules": rules, "progress": progress}  # fmt: skip

@@ -95,6 +95,7 @@ def _limit(constraints: Constraints, name: str, cases: list[dict[str, Any]]) -> 
         "phase_margin_deg": ("phase_margin_deg", -1.0, constraints.phase_margin_deg),
         "gain_margin_db": ("gain_margin_db", -1.0, constraints.gain_margin_db),
         "sensitivity_peak_db": ("sensitivity_peak_db", 1.0, constraints.sensitivity_peak_db),
+        "disk_margin_deg": ("disk_margin_deg", -1.0, constraints.disk_margin_deg),
     }[name]
     values = [(sign * c[key], i) for i, c in enumerate(cases) if c.get(key) is not None]
     if not values:
@@ -111,12 +112,15 @@ def _extreme(pick: Callable[..., float], values: list[float | None]) -> float | 
     return float(pick(known)) if known else None
 
 
-def linear_case(scenario: dict[str, Any], stop_unstable: bool = False) -> dict[str, float | None]:
+def linear_case(
+    scenario: dict[str, Any], stop_unstable: bool = False, with_disk: bool = False
+) -> dict[str, float | None]:
     """The linear view of one case: the spectral radius of the closed loop (< 1: stable) and, with
     the loop broken at each motor's torque command in turn, the smallest phase margin (degrees) and
     (upward) gain margin (dB) and the largest sensitivity peak Ms (dB) over the motors (None: no crossover;
-    not computed for an unstable loop with ``stop_unstable``)."""
-    from ddrobot.analysis import linear_system, loop_margins_of
+    not computed for an unstable loop with ``stop_unstable``), and (``with_disk``) the multiloop
+    balanced disk phase margin ``disk_margin_deg`` (degrees; every loop perturbed at once)."""
+    from ddrobot.analysis import disk_margins_of, linear_system, loop_margins_of
 
     loop = linear_system(scenario)
     out: dict[str, float | None] = {"spectral_radius": float(np.abs(np.linalg.eigvals(loop.closed)).max())}
@@ -124,8 +128,10 @@ def linear_case(scenario: dict[str, Any], stop_unstable: bool = False) -> dict[s
         return out
     top = NYQUIST_FRACTION * scenario["controller"]["rate_hz"]
     freqs = np.logspace(np.log10(LOW_HZ), np.log10(top), LOOP_FREQUENCIES)
-    _, margins = loop_margins_of(loop, freqs)  # each a list over the motors
+    responses, margins = loop_margins_of(loop, freqs)  # each a list over the motors
     out["phase_margin_deg"] = _extreme(min, margins["phase_deg"])
+    if with_disk:  # every loop perturbed at once (0 for an unstable loop); ddrobot.disk
+        out["disk_margin_deg"] = disk_margins_of(loop, freqs, responses, refine=41)["multiloop"]["phase_deg"]
     out["gain_margin_db"] = _extreme(min, margins["gain_db"])
     out["sensitivity_peak_db"] = _extreme(max, margins["sensitivity_peak_db"])
     return out
@@ -163,6 +169,7 @@ def _outcome(cases: list[dict[str, Any]], violations: dict[str, float], **fields
         "phase_margin_min_deg": over(min, "phase_margin_deg"),
         "gain_margin_min_db": over(min, "gain_margin_db"),
         "sensitivity_peak_max_db": over(max, "sensitivity_peak_db"),
+        "disk_margin_min_deg": over(min, "disk_margin_deg"),
         "saturated_fraction_max": over(max, "saturated_fraction"),
         "violations": violations, "cases": cases,
     }  # fmt: skip
@@ -199,7 +206,8 @@ def evaluate_trial(
     try:
         for i in range(len(cases)) if order is None else order:
             scenarios[i] = sc.resolve(cases[i], overrides)
-            records[i].update(linear_case(scenarios[i], stop_unstable=constraints.stable))
+            disk = constraints.disk_margin_deg is not None
+            records[i].update(linear_case(scenarios[i], stop_unstable=constraints.stable, with_disk=disk))
             failed = _linear_failure(constraints, records, violations)
             if failed:  # infeasible: the other cases are not analysed, nothing is simulated
                 return done(**failed)

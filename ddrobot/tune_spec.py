@@ -36,6 +36,8 @@ Tune spec (TOML)
     phase_margin_deg = 30.0                   # optional: minimum phase margin, degrees
     gain_margin_db = 6.0                      # optional: minimum gain margin, dB
     sensitivity_peak_db = 6.0                 # optional: maximum of |S| (Ms), dB
+    disk_margin_deg = 25.0                    # optional: minimum multiloop disk phase margin, degrees
+                                              # (balanced disk, every loop perturbed at once; issue 31)
     no_saturation = true                      # optional: no torque is ever clipped (default false)
     slip_margin = 0.02                        # optional: the wafer's peak acceleration ≤ (1 − 0.02) μ g
                                               # in every case (the objective may be a move time:
@@ -97,6 +99,8 @@ RANGES: dict[str, tuple[float, float, str]] = {  # field: (lowest, highest, unit
     "constraints.phase_margin_deg": (0.0, 90.0, "degrees"),
     "constraints.gain_margin_db": (0.0, 60.0, "dB"),
     "constraints.sensitivity_peak_db": (0.0, 40.0, "dB"),  # sup |S| ≥ 1 (0 dB) for any stable loop
+    # the balanced disk's phase margin 2 atan(α/2) is below 90° for any loop whose α < 2
+    "constraints.disk_margin_deg": (0.0, 90.0, "degrees"),
     "constraints.slip_margin": (0.0, 0.5, "(a fraction of μ g)"),
 }
 OBJECTIVE_KEYS = ("metric", "aggregate")
@@ -105,9 +109,10 @@ AGGREGATES = ("worst", "mean")
 # In the order they are checked; "runs" (analysis and simulations ran, none diverged, the objective
 # is defined) always applies.
 CONSTRAINT_NAMES = (
-    "stable", "phase_margin_deg", "gain_margin_db", "sensitivity_peak_db", "no_saturation", "slip_margin",
+    "stable", "phase_margin_deg", "gain_margin_db", "sensitivity_peak_db", "disk_margin_deg", "no_saturation",
+    "slip_margin",
 )  # fmt: skip
-LINEAR_CONSTRAINTS = CONSTRAINT_NAMES[:4]
+LINEAR_CONSTRAINTS = CONSTRAINT_NAMES[:5]
 RUNS = "runs"
 FEEDBACK_KEY = "controller.feedback"
 
@@ -185,6 +190,7 @@ class Constraints:
     phase_margin_deg: float | None = None
     gain_margin_db: float | None = None
     sensitivity_peak_db: float | None = None
+    disk_margin_deg: float | None = None  # the multiloop disk phase margin's minimum (ddrobot.disk)
     no_saturation: bool = False
     slip_margin: float | None = None
 

@@ -434,9 +434,17 @@ def engine_loop(plant: Plant, servo: ServoController, scenario: dict[str, Any]) 
     or taken from the cache; raises NoCompiler without a C compiler."""
     from ddrobot.engine.loop import c_loop
 
+    key = ("engine", id(plant), id(servo))
+    hit = _BUILT.get(key)
+    if hit is not None and hit[0] is plant and hit[1] is servo:  # remembered plant and servo
+        return hit[2]
     robot = scenario["robot"]
     label = robot.get("example") or str(robot.get("urdf") or "the bundled arm")
-    return c_loop(fl.plant_kernel(plant), fl.servo_kernel(servo, plant.n), plant.n_states, label)
+    loop = c_loop(fl.plant_kernel(plant), fl.servo_kernel(servo, plant.n), plant.n_states, label)
+    _BUILT[key] = (plant, servo, loop)
+    if len(_BUILT) > SAMPLED_KEPT:
+        _BUILT.popitem(last=False)
+    return loop
 
 
 _EIGENVALUES: OrderedDict[tuple, np.ndarray] = OrderedDict()

@@ -154,3 +154,21 @@ def test_the_c_engine_at_auto_substeps_is_within_1e_8_m_of_tight_dop853(path: st
     coarse = fast.metrics["substeps"]["substeps"] // 2  # still stable on these plants
     worse = deviation(simulate(sc.resolve(scenario, {"sim.substeps": coarse})).timeseries)
     assert worse > 1.5 * error, (worse, error)
+
+
+def test_every_feedback_variant_runs_on_one_build() -> None:
+    """The fed-back estimate is a runtime input: conventional and model correction share the C
+    library (one structure key), and it acts (their torques differ)."""
+    from ddrobot.engine.parameters import servo_structure
+    from ddrobot.fast_loop import servo_kernel
+    from ddrobot.simulation import build_robot, build_servo, engine_loop
+
+    runs, keys, libraries = {}, set(), set()
+    for variant in ("conventional", "model-correction"):
+        scenario = sc.load(None, {**SHORT, "controller.feedback": variant})
+        servo = build_servo(scenario, build_robot(scenario, controller=True))
+        keys.add(repr(servo_structure(servo_kernel(servo, 2))))
+        libraries.add(id(engine_loop(build_plant(scenario), servo, scenario).lib))
+        runs[variant] = simulate(scenario, keep_timeseries=False).metrics
+    assert len(keys) == 1 and len(libraries) == 1
+    assert runs["conventional"]["rms_torque"] != runs["model-correction"]["rms_torque"]

@@ -75,9 +75,11 @@ def nonzeros(system: np.ndarray) -> np.ndarray:
 
 def servo_structure(sk: ServoKernel) -> tuple:
     """The structural part of a servo kernel: the constants its generated code is built for."""
+    ints = sk.ints.copy()
+    ints[k.I_SELECT] = -1  # the fed-back estimate is a runtime input: every variant shares a build
     return (
         sk.tree.motor.shape[0],
-        sk.ints.tolist(),
+        ints.tolist(),
         sk.estimator.shape,
         nonzeros(sk.estimator).tolist(),
         nonzeros(sk.dob).tolist() if sk.ints[k.I_DOB] else None,
@@ -87,8 +89,11 @@ def servo_structure(sk: ServoKernel) -> tuple:
 
 def servo_parameters(sk: ServoKernel) -> np.ndarray:
     """The runtime parameter vector of a servo kernel: the estimators' and the DOB's nonzero
-    coefficients, kp (1/s²), kd (1/s), the torque limit (N m, inf = none), then the controller
+    coefficients, kp (1/s²), kd (1/s), the torque limit (N m, inf = none) per motor, the index of
+    the fed-back estimate (raw 0, filtered 1, observed 2, synthetic 3, notch 4), then the controller
     model's inertial parameters."""
     dob = sk.dob[nonzeros(sk.dob)] if sk.ints[k.I_DOB] else np.zeros(0)
-    parts = [sk.estimator[nonzeros(sk.estimator)], dob, sk.gains.ravel(), inertial_parameters(sk.tree)]
+    select = np.array([float(sk.ints[k.I_SELECT])])
+    estimator = sk.estimator[nonzeros(sk.estimator)]
+    parts = [estimator, dob, sk.gains.ravel(), select, inertial_parameters(sk.tree)]
     return np.ascontiguousarray(np.concatenate(parts), dtype=float)

@@ -284,13 +284,13 @@ def servo_model(sk: ServoKernel) -> ServoModel:
     operations)."""
     structure = servo_structure(sk)
     n = sk.tree.motor.shape[0]
-    nx, select, has_dob = int(sk.ints[k.I_NX]), int(sk.ints[k.I_SELECT]), bool(sk.ints[k.I_DOB])
+    nx, has_dob = int(sk.ints[k.I_NX]), bool(sk.ints[k.I_DOB])
     est_mask = nonzeros(sk.estimator)
     dob_mask = nonzeros(sk.dob) if has_dob else np.zeros((0, 2, 3), bool)
     ny = sk.estimator.shape[1] - nx
     n_est, n_dob = int(est_mask.sum()), int(dob_mask.sum())
     n_tree = BODY_PARAMETERS * sk.tree.links.shape[0] + n
-    n_p = n_est + n_dob + 3 * n + n_tree
+    n_p = n_est + n_dob + 3 * n + 1 + n_tree
     theta, ref, v_seen = ca.SX.sym("theta", n), ca.SX.sym("ref", 3 * n), ca.SX.sym("v_seen", n)
     x_est, x_dob, p = ca.SX.sym("x_est", n * nx), ca.SX.sym("x_dob", n), ca.SX.sym("p", n_p)
 
@@ -302,6 +302,7 @@ def servo_model(sk: ServoKernel) -> ServoModel:
 
     est_c, dob_c = coefficients(est_mask, 0), coefficients(dob_mask, n_est)
     gains = n_est + n_dob
+    select = gains + 3 * n
 
     def gain(row: int, i: int) -> ca.SX:  # kp (1/s²), kd (1/s), limit (N m) of motor i
         return p[gains + row * n + i]
@@ -313,7 +314,9 @@ def servo_model(sk: ServoKernel) -> ServoModel:
         out = _lti(sk.estimator[ch], est_c[ch], buf, nx)
         x_est_new += out[:nx]
         estimates += out[nx:]
-        vel = out[nx + select]
+        vel = 0.0  # the fed-back estimate, chosen by the runtime index p[select]: exactly that output
+        for j in range(ny):
+            vel = vel + ca.if_else(p[select] == j, out[nx + j], 0.0)
         feedback.append(vel)
         error, rate_error = ref[i] - theta[i], ref[n + i] - vel
         v.append(ref[2 * n + i] + gain(k.S_KP, i) * error + gain(k.S_KD, i) * rate_error)

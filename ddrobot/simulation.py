@@ -70,6 +70,7 @@ __all__ = [
     "build_servo",
     "choose_engine",
     "compile_kernels",
+    "forget_runs",
     "run_compiled_loop",
     "simulate",
 ]
@@ -359,6 +360,14 @@ def _remembered(kind: str, inputs: tuple, build: Any) -> Any:
     if len(_BUILT) > SAMPLED_KEPT:
         _BUILT.popitem(last=False)
     return value
+
+
+def forget_runs() -> None:
+    """Forget the plants, servos, C loops, references and eigenvalues this process remembers
+    between runs (:func:`simulate` rebuilds them as needed; for tests and memory)."""
+    _BUILT.clear()
+    _SAMPLED.clear()
+    _EIGENVALUES.clear()
 
 
 _SAMPLED: OrderedDict[tuple, tuple[Any, Reference]] = OrderedDict()

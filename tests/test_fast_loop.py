@@ -233,14 +233,22 @@ def test_a_batch_of_eight_equals_eight_single_runs(monkeypatch: pytest.MonkeyPat
         for w in (30.0, 40.0, 50.0, 60.0) for seed in (1, 2)
     ]  # fmt: skip
     xml = read_urdf_text(base["robot"]["urdf"])[0]
+    from ddrobot.simulation import forget_runs
+
+    forget_runs()
+    model_module._cached_model.cache_clear()
+    run_batch(scenarios[:1], xml)
+    one = model_module._cached_model.cache_info().misses  # the models one case builds
+    forget_runs()
     model_module._cached_model.cache_clear()
     batch = run_batch(scenarios, xml)
     shared = model_module._cached_model.cache_info()
-    # the batch shares its models: every case after the first finds each of them in the cache
-    assert shared.misses >= 1 and shared.hits >= (len(scenarios) - 1) * shared.misses, shared
+    # the batch shares its models: the cases after the first build none of their own
+    assert shared.misses == one >= 1, (shared, one)
     monkeypatch.setattr(model_module, "_cached_model", model_module.RobotModel)  # a model per request
     alone = {}
     for i in reversed(range(len(scenarios))):
+        forget_runs()  # nothing the batch (or the previous case) built is reused
         metrics = simulate(scenarios[i], urdf_xml=xml, keep_timeseries=False).metrics
         alone[i] = flatten_metrics({k: v for k, v in metrics.items() if k != "wall_time_s"})
     for i, row in enumerate(batch):

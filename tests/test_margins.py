@@ -75,9 +75,12 @@ def test_broken_loop_closed_by_python_control_has_the_loop_poles(feedback: str, 
         rows, cols = linear_sum_assignment(np.abs(got[:, None] - expected[None, :]))
         np.testing.assert_allclose(got[rows], expected[cols], atol=1e-8)
         # and the sampled response is python-control's own evaluation of the same system
+        # zI − A has condition numbers of 5e12-7e14 at these frequencies (the loop's
+        # near-integrators): measured against a 40-digit evaluation (mpmath), python-control's is
+        # up to 5e-7 off, loop_response at most 1.1e-12; hence 1e-6, python-control's accuracy.
         f = np.array([1.0, 12.0, 100.0, 330.0])
         h = loop_response(a, b, c, dt, motor, f)
-        np.testing.assert_allclose(h, loop(np.exp(2j * np.pi * f * dt)).ravel(), rtol=1e-8)
+        np.testing.assert_allclose(h, loop(np.exp(2j * np.pi * f * dt)).ravel(), rtol=1e-6)
 
 
 def test_delay_margin_predicts_where_the_delayed_loop_goes_unstable() -> None:

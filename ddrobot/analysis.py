@@ -15,9 +15,10 @@ springs are set) or a configuration θ given per motor:
   phase and delay margins (python-control on the sampled response) and the peaks of S and T.
 
 Under gravity the rest is an equilibrium with load: the springs twisted by g, the motors holding
-τ₀ = g (:meth:`Plant.equilibrium`). The plant is linearized there by :meth:`Plant.linearize` from
-the generated engine's Jacobians, Coulomb slope zero (its gravity stiffness ∂g/∂θ included, no
-term of ∂M⁻¹/∂θ times an unbalanced torque), and so is the computed torque
+τ₀ = g (:meth:`Plant.equilibrium`). The plant is linearized there from the generated engine's
+Jacobians (:func:`ddrobot.engine.linearize.linearize`), Coulomb slope zero (its gravity
+stiffness ∂g/∂θ included, no term of ∂M⁻¹/∂θ times an unbalanced torque), and so is the computed
+torque
 τ = M̂(θ) v + ĥ + ĝ(θ) of the controller's model: δτ = M̂ δv + ∂(M̂ v₀ + ĝ)/∂θ δθ with
 v₀ = M̂⁻¹(τ₀ − ĝ), the v that holds the arm.
 
@@ -43,6 +44,7 @@ from controllers import FEEDBACK_VARIANTS, DiscreteSystem
 from ddrobot import scenario as sc
 from ddrobot.atomic import atomic_write
 from ddrobot.disk import disk_figures, disk_margin_multiloop, disk_margin_siso
+from ddrobot.engine.linearize import linearize
 from ddrobot.errors import InputError
 from ddrobot.kinematics import MID_STROKE_RADIUS
 from ddrobot.margins import frd_margins
@@ -241,7 +243,7 @@ def _linearized(scenario: dict[str, Any], where: dict[str, Any]) -> dict[str, An
     theta0 = point.theta
     # at the gravity equilibrium; A = ∂rhs/∂y and B = ∂rhs/∂τ (with a current-loop lag the command
     # enters through the lag state) from the generated Jacobians; no Coulomb friction to linearize
-    plant_lin = linear.linearize(theta0, coulomb="zero")
+    plant_lin = linearize(linear, theta0, coulomb="zero")  # the generated Jacobians
     y0, tau0 = plant_lin.y0, plant_lin.tau0
     servo = build_servo(scenario, build_robot(scenario, controller=True))
     if servo.estimator.feedback != "notch":  # its unused poles would pollute the list

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -280,15 +280,15 @@ class Plant:
         return y, tau
 
     def linearize(self, theta: np.ndarray, coulomb: str = "zero") -> Linearization:
-        """The plant linearized at its rest under gravity at link-side motor positions θ.
+        """The plant linearized at its rest under gravity at link-side motor positions θ, by
+        central differences of :meth:`rhs`.
 
         The operating point is :meth:`equilibrium` (springs twisted by gravity, the motors holding
-        it), not the relaxed springs of :meth:`initial_state`. A = ∂rhs/∂y and B = ∂rhs/∂command
-        there come from the generated engine's Jacobians (:func:`ddrobot.engine.symbolic.
-        plant_jacobians`, CasADi's automatic differentiation of the plant's right-hand side); a
-        robot whose joints the generated dynamics do not implement falls back to central
-        differences of :meth:`rhs` (``method`` says which). Viscous friction, damping, the springs,
-        gravity's stiffness, ripple and the current-loop lag are all in A; the torque limit is not.
+        it), not the relaxed springs of :meth:`initial_state`. Viscous friction, damping, the
+        springs, gravity's stiffness, ripple and the current-loop lag are all in A; the torque
+        limit is not. :func:`ddrobot.engine.linearize.linearize` gives the same from the generated
+        engine's Jacobians (automatic differentiation: what ``ddrobot analyze`` uses); this one
+        needs nothing above the plant.
 
         Parameters
         ----------
@@ -307,28 +307,22 @@ class Plant:
             A (n_states × n_states, 1/s and 1/s²), B (n_states × n, per N m), and the
             equilibrium ``y0``, ``tau0``.
         """
+        y0, tau0 = self.equilibrium(theta)
+        a, b = self.with_coulomb_slope(coulomb)._differences(y0, tau0)
+        return Linearization(a, b, y0, tau0, coulomb, "differences")
+
+    def with_coulomb_slope(self, coulomb: str) -> Plant:
+        """The plant to linearize for a Coulomb slope ``coulomb`` (see :meth:`linearize`): itself
+        for ``"smoothed"``; for ``"zero"`` a copy whose Coulomb friction is 0 (viscous kept)."""
         if coulomb not in COULOMB_SLOPES:
             raise InputError(
                 f"coulomb: {coulomb!r} is not allowed; one of {', '.join(map(repr, COULOMB_SLOPES))}"
             )
-        y0, tau0 = self.equilibrium(theta)
-        plant = self
         friction = self.params.friction
-        if coulomb == "zero" and friction is not None and np.any(friction.coulomb):
-            stuck = dataclasses.replace(friction, coulomb=0.0 * np.asarray(friction.coulomb, dtype=float))
-            plant = dataclasses.replace(self, params=dataclasses.replace(self.params, friction=stuck))
-        from ddrobot.fast_dynamics import UnsupportedModel
-
-        try:
-            jacobians, parameters = _generated_jacobians(plant)
-        except UnsupportedModel:
-            a, b = plant._differences(y0, tau0)
-            method = "differences"
-        else:
-            da, db = jacobians(0.0, y0, tau0, parameters)
-            a, b = np.asarray(da.full(), dtype=float), np.asarray(db.full(), dtype=float)
-            method = "automatic"
-        return Linearization(a, b, y0, tau0, coulomb, method)
+        if coulomb == "smoothed" or friction is None or not np.any(friction.coulomb):
+            return self
+        stuck = dataclasses.replace(friction, coulomb=0.0 * np.asarray(friction.coulomb, dtype=float))
+        return dataclasses.replace(self, params=dataclasses.replace(self.params, friction=stuck))
 
     def _differences(
         self, y0: np.ndarray, tau0: np.ndarray, eps: float = 1e-6
@@ -354,29 +348,6 @@ class Linearization(NamedTuple):
     tau0: np.ndarray  # (n,): the command that holds it, N m
     coulomb: str  # the Coulomb slope taken: "zero" or "smoothed"
     method: str  # "automatic" (the generated Jacobians) or "differences" (central, of Plant.rhs)
-
-
-_JACOBIANS: dict[str, Any] = {}  # the generated Jacobians per plant structure (parameters at run time)
-
-
-def _generated_jacobians(plant: Plant) -> tuple[Any, np.ndarray]:
-    """The engine's Jacobian function of ``plant``'s structure (built once per structure in a
-    process) and its runtime parameters. Raises UnsupportedModel for joints the generated dynamics
-    do not implement. Imported here, not at the top: the engine and ``fast_loop`` import this module."""
-    import hashlib
-
-    from ddrobot.engine.parameters import plant_parameters, plant_structure
-    from ddrobot.fast_loop import plant_kernel
-
-    pk = plant_kernel(plant)
-    key = hashlib.sha256(repr(plant_structure(pk, plant.n_states)).encode()).hexdigest()
-    if key not in _JACOBIANS:
-        from ddrobot.engine.symbolic import plant_jacobians, plant_model
-
-        if len(_JACOBIANS) >= 16:
-            _JACOBIANS.pop(next(iter(_JACOBIANS)))
-        _JACOBIANS[key] = plant_jacobians(plant_model(pk, plant.n_states))
-    return _JACOBIANS[key], plant_parameters(pk)
 
 
 def _solve(m: np.ndarray, b: np.ndarray) -> np.ndarray:

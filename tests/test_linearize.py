@@ -1,5 +1,6 @@
-"""``Plant.equilibrium`` and ``Plant.linearize`` on the UR5 under gravity (docs/plant.md, "Linear
-views").
+"""``Plant.equilibrium``, the generated linearization (``ddrobot.engine.linearize``, what
+``analyze`` uses) and ``Plant.linearize`` (central differences) on the UR5 under gravity
+(docs/plant.md, "Linear views").
 
 References the code did not produce: the nonlinear right-hand side ``Plant.rhs`` differenced here
 (central differences written in the test), Pinocchio's analytic gravity derivative for the slow
@@ -24,6 +25,7 @@ import pinocchio as pin
 import pytest
 
 from ddrobot import scenario as sc
+from ddrobot.engine.linearize import linearize
 from ddrobot.errors import InputError
 from ddrobot.fast_dynamics import UnsupportedModel
 from ddrobot.plant import Plant
@@ -91,7 +93,7 @@ def test_the_equilibrium_is_a_rest_under_gravity(case: tuple[Plant, np.ndarray])
     n = plant.n
     np.testing.assert_array_equal(plant.link_angle(y0), theta)
     assert not np.any(plant.rotor_velocity(y0)) and not np.any(plant.link_velocity(y0))
-    a = plant.linearize(theta).a
+    a = linearize(plant, theta).a
     residual = np.abs(plant.rhs(0.0, y0, tau0))
     assert np.all(residual <= 10 * EPS * _row_scale(a, y0)), residual
     link = plant.link_model
@@ -118,7 +120,7 @@ def test_a_and_b_are_the_derivatives_of_the_nonlinear_plant(
     of the plant without Coulomb friction for "zero", of the whole plant (tanh included) for
     "smoothed"."""
     plant, theta = case
-    lin = plant.linearize(theta, coulomb=coulomb)
+    lin = linearize(plant, theta, coulomb=coulomb)
     assert lin.method == "automatic" and lin.coulomb == coulomb
     y0, tau0 = plant.equilibrium(theta)
     np.testing.assert_array_equal(lin.y0, y0)
@@ -141,7 +143,7 @@ def test_the_ur5_at_rest_has_its_gravity_modes(ur5: Plant) -> None:
     relaxed springs with zero torque, the unbalanced gravity gives a complex pair instead."""
     plant = dataclasses.replace(ur5, params=dataclasses.replace(ur5.params, ripple=None))
     assert np.array_equal(plant.model.T, np.eye(plant.n))  # motor coordinates are the joint angles
-    slow = np.sort_complex([v for v in np.linalg.eigvals(plant.linearize(THETA).a) if abs(v) < 50])
+    slow = np.sort_complex([v for v in np.linalg.eigvals(linearize(plant, THETA).a) if abs(v) < 50])
     unstable = [v.real for v in slow if v.real > 1.0]  # 1/s
     assert len(unstable) == 1 and abs(slow[np.argmax(slow.real)].imag) < 1e-9, slow
     assert unstable[0] == pytest.approx(4.85, abs=0.01)
@@ -168,7 +170,7 @@ def test_the_smoothed_coulomb_slope_is_its_closed_form(ur5: Plant) -> None:
     """The "smoothed" choice adds −F_c / (ω_s J) to each rotor's velocity on its own acceleration
     (drive reading: J θ̈r = τ − F_c tanh(θ̇r / ω_s) − …) and changes nothing else; "zero" is the
     default."""
-    zero, smoothed = ur5.linearize(THETA), ur5.linearize(THETA, coulomb="smoothed")
+    zero, smoothed = linearize(ur5, THETA), linearize(ur5, THETA, coulomb="smoothed")
     assert zero.coulomb == "zero"
     friction, n = ur5.params.friction, ur5.n
     want = np.zeros_like(zero.a)
@@ -181,7 +183,7 @@ def test_the_smoothed_coulomb_slope_is_its_closed_form(ur5: Plant) -> None:
 
 def test_a_coulomb_choice_or_configuration_that_is_not_allowed_is_refused(ur5: Plant) -> None:
     with pytest.raises(InputError, match=r"^coulomb: 'tanh' is not allowed; one of 'zero', 'smoothed'$"):
-        ur5.linearize(THETA, coulomb="tanh")
+        linearize(ur5, THETA, coulomb="tanh")
     with pytest.raises(
         InputError, match=r"^theta: \[0\.0, -1\.2\] is not allowed; give one value per motor \(6\)$"
     ):
@@ -192,14 +194,15 @@ def test_a_robot_the_generated_dynamics_lack_falls_back_to_differences(
     ur5: Plant, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Joints the generated engine does not implement: central differences of ``Plant.rhs`` at the
-    same equilibrium, said in ``method``."""
-    automatic = ur5.linearize(THETA)
+    same equilibrium (``Plant.linearize``), said in ``method``."""
+    automatic = linearize(ur5, THETA)
+    assert ur5.linearize(THETA).method == "differences"
 
     def unsupported(plant: Plant) -> None:
         raise UnsupportedModel("robot.urdf: a joint the test says is unsupported")
 
-    monkeypatch.setattr("ddrobot.fast_loop.plant_kernel", unsupported)
-    fallback = ur5.linearize(THETA)
+    monkeypatch.setattr("ddrobot.engine.linearize.plant_kernel", unsupported)
+    fallback = linearize(ur5, THETA)
     assert fallback.method == "differences" and automatic.method == "automatic"
     bound = 10 * EPS / H * _row_scale(automatic.a, automatic.y0)
     assert np.all(np.abs(fallback.a - automatic.a) <= bound[:, None])

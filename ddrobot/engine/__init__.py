@@ -7,6 +7,8 @@ whole closed loop (the plant, encoder, servo, delay, log and stop rules) a chunk
 - :mod:`~ddrobot.engine.build`: the system C compiler, the build cache, loading.
 - :mod:`~ddrobot.engine.loop`: the closed loop in C (``loop.c``) around the generated code.
 - :mod:`~ddrobot.engine.substeps`: the RK4 substeps a plant needs, from its eigenvalues.
+- :mod:`~ddrobot.engine.linearize`: the plant linearized at its rest from the generated
+  Jacobians (``ddrobot analyze``).
 """
 
 __all__: list[str] = []  # the submodules are the interface: import them by name

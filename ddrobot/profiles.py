@@ -111,7 +111,44 @@ class MinimumJerk:
 
 
 @dataclass(frozen=True)
-class SCurve:
+class _JerkLimited:
+    """A rest-to-rest move of constant-jerk segments over ``distance`` under v_max, a_max and
+    j_max (> 0; m, m/s, m/s², m/s³ for a radial move, rad, rad/s, ... for a rotational one):
+    the fields and the evaluation the jerk-limited profiles share."""
+
+    distance: float
+    v_max: float
+    a_max: float
+    j_max: float
+    duration: float = field(init=False)
+    _knots: np.ndarray = field(init=False, repr=False, compare=False)
+    _jerks: np.ndarray = field(init=False, repr=False, compare=False)
+    _states: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def _check_limits(self, label: str) -> None:
+        """Each limit a finite number > 0, or an InputError naming ``label`` and the field."""
+        units = {"distance": "m or rad", "v_max": "m/s or rad/s", "a_max": "m/s² or rad/s²",
+                 "j_max": "m/s³ or rad/s³"}  # fmt: skip
+        for name, unit in units.items():
+            object.__setattr__(
+                self, name, _number(f"{label} {name}", getattr(self, name), unit, positive=True)
+            )
+
+    def _set_segments(self, durations: np.ndarray, jerks: np.ndarray, states: np.ndarray) -> None:
+        """Segment k lasts ``durations[k]`` (s) at jerk ``jerks[k]`` from ``states[k]`` = (x, v, a)."""
+        knots = np.concatenate([[0.0], np.cumsum(durations)])
+        object.__setattr__(self, "duration", float(knots[-1]))
+        object.__setattr__(self, "_knots", knots)
+        object.__setattr__(self, "_jerks", np.asarray(jerks, dtype=float))
+        object.__setattr__(self, "_states", states)
+
+    def evaluate(self, t: np.ndarray) -> ProfileSample:
+        """s, ṡ, s̈ and jerk (normalized by ``distance``) at times ``t`` (s); at rest outside [0, T]."""
+        return _piecewise_cubic(self._knots, self._jerks, self._states, self.distance, t)
+
+
+@dataclass(frozen=True)
+class SCurve(_JerkLimited):
     """The classic 7-segment jerk-limited profile over ``distance``, from rest to rest.
 
     Jerk +J, constant acceleration, jerk −J, cruise at v_max, then the mirror image. The
@@ -128,26 +165,8 @@ class SCurve:
         Peak velocity, acceleration and jerk (> 0).
     """
 
-    distance: float
-    v_max: float
-    a_max: float
-    j_max: float
-    duration: float = field(init=False)
-    _knots: np.ndarray = field(init=False, repr=False, compare=False)
-    _jerks: np.ndarray = field(init=False, repr=False, compare=False)
-    _states: np.ndarray = field(init=False, repr=False, compare=False)
-
     def __post_init__(self) -> None:
-        units = {
-            "distance": "m or rad",
-            "v_max": "m/s or rad/s",
-            "a_max": "m/s² or rad/s²",
-            "j_max": "m/s³ or rad/s³",
-        }
-        for name, unit in units.items():
-            object.__setattr__(
-                self, name, _number(f"s-curve {name}", getattr(self, name), unit, positive=True)
-            )
+        self._check_limits("s-curve")
         D, V, A, J = self.distance, self.v_max, self.a_max, self.j_max
         if V * J >= A * A:  # the acceleration limit is reached on the way to v_max
             tj, ta = A / J, V / A - A / J
@@ -169,15 +188,7 @@ class SCurve:
             x, v, a = states[k - 1]
             dt, j = durations[k - 1], jerks[k - 1]
             states[k] = (x + v * dt + a * dt**2 / 2 + j * dt**3 / 6, v + a * dt + j * dt**2 / 2, a + j * dt)
-        knots = np.concatenate([[0.0], np.cumsum(durations)])
-        object.__setattr__(self, "duration", float(knots[-1]))
-        object.__setattr__(self, "_knots", knots)
-        object.__setattr__(self, "_jerks", jerks)
-        object.__setattr__(self, "_states", states)
-
-    def evaluate(self, t: np.ndarray) -> ProfileSample:
-        """s, ṡ, s̈ and jerk (normalized by ``distance``) at times ``t`` (s); at rest outside [0, T]."""
-        return _piecewise_cubic(self._knots, self._jerks, self._states, self.distance, t)
+        self._set_segments(durations, jerks, states)
 
 
 def _piecewise_cubic(
@@ -202,7 +213,7 @@ def _piecewise_cubic(
 
 
 @dataclass(frozen=True)
-class RuckigProfile:
+class RuckigProfile(_JerkLimited):
     """Ruckig's time-optimal jerk-limited rest-to-rest profile over ``distance`` (one degree of freedom).
 
     Ruckig (Berscheid and Kröger, 2021) gives the fastest move under the limits; from rest to rest
@@ -218,23 +229,10 @@ class RuckigProfile:
         Peak velocity, acceleration and jerk (> 0).
     """
 
-    distance: float
-    v_max: float
-    a_max: float
-    j_max: float
-    duration: float = field(init=False)
-    _knots: np.ndarray = field(init=False, repr=False, compare=False)
-    _jerks: np.ndarray = field(init=False, repr=False, compare=False)
-    _states: np.ndarray = field(init=False, repr=False, compare=False)
-
     def __post_init__(self) -> None:
         from ruckig import InputParameter, Result, Ruckig, Trajectory
 
-        units = {"distance": "m or rad", "v_max": "m/s or rad/s", "a_max": "m/s² or rad/s²",
-                 "j_max": "m/s³ or rad/s³"}  # fmt: skip
-        for name, unit in units.items():
-            value = _number(f"ruckig {name}", getattr(self, name), unit, positive=True)
-            object.__setattr__(self, name, value)
+        self._check_limits("ruckig")
         inp = InputParameter(1)
         inp.current_position, inp.target_position = [0.0], [self.distance]
         inp.max_velocity, inp.max_acceleration, inp.max_jerk = [self.v_max], [self.a_max], [self.j_max]
@@ -245,15 +243,7 @@ class RuckigProfile:
         phase = trajectory.profiles[0][0]
         durations = np.maximum(np.asarray(phase.t, dtype=float), 0.0)
         states = np.column_stack([phase.p[:7], phase.v[:7], phase.a[:7]])
-        knots = np.concatenate([[0.0], np.cumsum(durations)])
-        object.__setattr__(self, "duration", float(knots[-1]))
-        object.__setattr__(self, "_knots", knots)
-        object.__setattr__(self, "_jerks", np.asarray(phase.j, dtype=float))
-        object.__setattr__(self, "_states", states)
-
-    def evaluate(self, t: np.ndarray) -> ProfileSample:
-        """s, ṡ, s̈ and jerk (normalized by ``distance``) at times ``t`` (s); at rest outside [0, T]."""
-        return _piecewise_cubic(self._knots, self._jerks, self._states, self.distance, t)
+        self._set_segments(durations, np.asarray(phase.j, dtype=float), states)
 
 
 @dataclass(frozen=True)

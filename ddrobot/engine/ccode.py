@@ -25,6 +25,8 @@ _BINARY = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/", ca.OP
            ca.OP_LE: "<=", ca.OP_EQ: "==", ca.OP_NE: "!=", ca.OP_AND: "&&", ca.OP_OR: "||"}  # fmt: skip
 _CALLS = {ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TANH: "tanh", ca.OP_SQRT: "sqrt", ca.OP_FABS: "fabs",
           ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax", ca.OP_EXP: "exp", ca.OP_TAN: "tan"}  # fmt: skip
+_FORMS = {ca.OP_NEG: "-{0}", ca.OP_SQ: "{0} * {0}", ca.OP_TWICE: "{0} + {0}", ca.OP_INV: "{one} / {0}",
+          ca.OP_NOT: "!{0}", ca.OP_IF_ELSE_ZERO: "{0} ? {1} : {zero}", ca.OP_ASSIGN: "{0}"}  # fmt: skip
 _SINGLE = {"sin": "sinf", "cos": "cosf", "tanh": "tanhf", "sqrt": "sqrtf", "fabs": "fabsf", "fmin": "fminf",
            "fmax": "fmaxf", "exp": "expf", "tan": "tanf"}  # fmt: skip
 
@@ -76,20 +78,10 @@ def c_function(function: ca.Function, doc: str, single: bool = False, static: bo
             name = calls[_CALLS[op]]
             operands = ", ".join(f"a{a}" for a in arg[: 2 if op in (ca.OP_FMIN, ca.OP_FMAX) else 1])
             body.append(f"a{res[0]} = {name}({operands});")
-        elif op == ca.OP_NEG:
-            body.append(f"a{res[0]} = -a{arg[0]};")
-        elif op == ca.OP_SQ:
-            body.append(f"a{res[0]} = a{arg[0]} * a{arg[0]};")
-        elif op == ca.OP_TWICE:
-            body.append(f"a{res[0]} = a{arg[0]} + a{arg[0]};")
-        elif op == ca.OP_INV:
-            body.append(f"a{res[0]} = {_literal(1.0, single)} / a{arg[0]};")
-        elif op == ca.OP_NOT:
-            body.append(f"a{res[0]} = !a{arg[0]};")
-        elif op == ca.OP_IF_ELSE_ZERO:
-            body.append(f"a{res[0]} = a{arg[0]} ? a{arg[1]} : {_literal(0.0, single)};")
-        elif op == ca.OP_ASSIGN:
-            body.append(f"a{res[0]} = a{arg[0]};")
+        elif op in _FORMS:
+            operands = [f"a{a}" for a in arg]
+            text = _FORMS[op].format(*operands, one=_literal(1.0, single), zero=_literal(0.0, single))
+            body.append(f"a{res[0]} = {text};")
         else:
             raise ValueError(f"{function.name()}: CasADi operation {op} has no C form here")
     for i in range(function.n_out()):  # structural zeros of an output

@@ -101,31 +101,30 @@ def parse_urdf(xml: str, source: str = "urdf") -> ET.Element:
     return root
 
 
+def _unique_names(root: ET.Element, tag: str, source: str) -> list[str]:
+    """The names of the ``<tag>`` elements, in order; InputError for a missing or repeated one."""
+    names: list[str] = []
+    for elem in root.findall(tag):
+        name = elem.get("name")
+        if not name:
+            raise InputError(f"{source}: a <{tag}> has no name; every {tag} needs a unique name")
+        if name in names:
+            raise InputError(f"{source}: {tag} name {name!r} appears twice; {tag} names must be unique")
+        names.append(name)
+    return names
+
+
 def check_tree(root: ET.Element, source: str = "urdf") -> None:
     """InputError unless the URDF's links and joints form one tree: unique link and joint names,
     every joint's parent and child an existing link, every link the child of at most one joint, one
     root link, no kinematic loop. Pinocchio (urdfdom) prints a multi-line message for most of these
     and crashes the process on a loop, so this runs before it reads the text."""
-    links: list[str] = []
-    for link in root.findall("link"):
-        name = link.get("name")
-        if not name:
-            raise InputError(f"{source}: a <link> has no name; every link needs a unique name")
-        if name in links:
-            raise InputError(f"{source}: link name {name!r} appears twice; link names must be unique")
-        links.append(name)
+    links = _unique_names(root, "link", source)
     if not links:
         raise InputError(f"{source}: no <link>; a URDF needs at least one link")
     known = set(links)
-    joint_names: set[str] = set()
     parent_of: dict[str, tuple[str, str]] = {}  # child link -> (joint, parent link)
-    for joint in root.findall("joint"):
-        name = joint.get("name")
-        if not name:
-            raise InputError(f"{source}: a <joint> has no name; every joint needs a unique name")
-        if name in joint_names:
-            raise InputError(f"{source}: joint name {name!r} appears twice; joint names must be unique")
-        joint_names.add(name)
+    for joint, name in zip(root.findall("joint"), _unique_names(root, "joint", source), strict=True):
         ends = {}
         for end in ("parent", "child"):
             elem = joint.find(end)

@@ -135,6 +135,9 @@ def _summary_lines(metrics: dict) -> str:
         f"wall time           {metrics['wall_time_s']:.2f} s for {metrics['sim_time_s']:.2f} s simulated"
         f" ({metrics['real_time_factor']:.2f}× real time)",
     ]
+    steps = metrics.get("substeps")
+    integration = f"RK4 × {steps['substeps']} substeps ({steps['rule']})" if steps else "scipy's integrator"
+    lines.append(f"engine              {metrics['engine']}, {integration}")
     return "\n".join(lines)
 
 

@@ -172,3 +172,16 @@ def test_every_feedback_variant_runs_on_one_build() -> None:
         runs[variant] = simulate(scenario, keep_timeseries=False).metrics
     assert len(keys) == 1 and len(libraries) == 1
     assert runs["conventional"]["rms_torque"] != runs["model-correction"]["rms_torque"]
+
+
+def test_an_unwritable_cache_builds_in_a_temporary_folder_and_says_so(tmp_path: Path) -> None:
+    """A cache folder that cannot be created (under /proc): the run still gets its C engine, built
+    in a temporary folder, with one line on stderr naming the cache."""
+    _compiler()
+    if not Path("/proc").is_dir():
+        unavailable("no /proc to make an uncreatable folder in")
+    proc = _python({"DDROBOT_C_CACHE": "/proc/ddrobot-test-cache"})
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    assert "/proc/ddrobot-test-cache is not writable" in stderr and "building in" in stderr
+    assert {engine for engine, _ in json.loads(stdout.strip().splitlines()[-1])} == {"c"}

@@ -88,8 +88,15 @@ def load_library(identity: str, source: Callable[[], str], cdef: str, label: str
     final = root / key
     library = final / "libddr.so"
     if not library.exists():
-        root.mkdir(parents=True, exist_ok=True)
-        build = Path(tempfile.mkdtemp(dir=root, prefix=f".{key}-"))
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            build = Path(tempfile.mkdtemp(dir=root, prefix=f".{key}-"))
+        except OSError as exc:  # an unwritable cache: build for this process in a temporary folder
+            root = Path(tempfile.mkdtemp(prefix="ddrobot-c-"))
+            print(f"ddrobot: the C engine's cache {cache_root()} is not writable ({exc.strerror}); "
+                  f"building in {root} for this process", file=sys.stderr, flush=True)  # fmt: skip
+            final, library = root / key, root / key / "libddr.so"
+            build = Path(tempfile.mkdtemp(dir=root, prefix=f".{key}-"))
         try:
             (build / "ddr_engine.c").write_text(source(), encoding="utf-8")
             print(f"ddrobot: compiling the C engine for {label} ({cc}, once; cached in {root})",

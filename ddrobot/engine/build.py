@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import atexit
 import functools
 import hashlib
 import os
@@ -93,6 +94,7 @@ def load_library(identity: str, source: Callable[[], str], cdef: str, label: str
             build = Path(tempfile.mkdtemp(dir=root, prefix=f".{key}-"))
         except OSError as exc:  # an unwritable cache: build for this process in a temporary folder
             root = Path(tempfile.mkdtemp(prefix="ddrobot-c-"))
+            atexit.register(shutil.rmtree, root, ignore_errors=True)  # the process's own build
             print(f"ddrobot: the C engine's cache {cache_root()} is not writable ({exc.strerror}); "
                   f"building in {root} for this process", file=sys.stderr, flush=True)  # fmt: skip
             final, library = root / key, root / key / "libddr.so"

@@ -714,13 +714,17 @@ COMPILE_NOTICE_S = 2.0  # s: a kernel load slower than this is a compile, and sa
 COMPILE_ESTIMATE_S = 30  # s: a first compile (an empty numba cache): 20-25 s on a 2-core machine here
 
 
-def compile_kernels(announce: bool = True) -> float:
-    """Compile (or load from numba's on-disk cache) the loop's kernels; returns the seconds taken.
+def compile_kernels(announce: bool = True, engine: str = "numba") -> float:
+    """Compile (or load from numba's on-disk cache) the numba kernels a run needs; returns the
+    seconds taken.
 
-    Call once in a parent process before starting workers, so they find the cache warm. A compile
-    (an empty or stale cache) is never silent: after ``COMPILE_NOTICE_S`` one line on stderr says
-    what is happening, and a second one how long it took (``announce=False``: neither, and no
-    thread is started, as a fork server needs).
+    ``engine`` "numba": the whole loop's kernels (a short run on them). "c" (or "python"): only
+    those every engine's run calls, the dynamics check of :func:`~ddrobot.fast_dynamics.tree_of`
+    and the forward kinematics of the tool frame, on the bundled arm (the same signatures as any
+    robot's). Call once in a parent process before starting workers, so they find the cache warm.
+    A compile (an empty or stale cache) is never silent: after ``COMPILE_NOTICE_S`` one line on
+    stderr says what is happening, and a second one how long it took (``announce=False``:
+    neither, and no thread is started, as a fork server needs).
     """
     import sys
     import threading
@@ -728,11 +732,14 @@ def compile_kernels(announce: bool = True) -> float:
     from ddrobot import scenario as sc
 
     announced = threading.Event()
+    whole = engine == "numba"
 
     def notice() -> None:
         announced.set()
-        print(f"ddrobot: compiling the loop's kernels, once (numba caches them), about "
-              f"{COMPILE_ESTIMATE_S} s", file=sys.stderr, flush=True)  # fmt: skip
+        what = "the loop's kernels" if whole else "the kernels every run uses (dynamics check, kinematics)"
+        estimate = COMPILE_ESTIMATE_S if whole else COMPILE_ESTIMATE_S // 3
+        print(f"ddrobot: compiling {what}, once (numba caches them), about {estimate} s", file=sys.stderr,
+              flush=True)  # fmt: skip
 
     timer = threading.Timer(COMPILE_NOTICE_S, notice) if announce else None
     t0 = time.perf_counter()
@@ -740,8 +747,15 @@ def compile_kernels(announce: bool = True) -> float:
         timer.daemon = True
         timer.start()
     try:
-        simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0,
-                                        "sim.engine": "numba"}))  # fmt: skip
+        if whole:
+            simulate(sc.resolve(sc.load(), {"trajectory.duration_s": 0.5, "trajectory.settle_s": 0.0,
+                                            "sim.engine": "numba"}))  # fmt: skip
+        else:
+            from ddrobot.fast_dynamics import tree_of
+
+            model = RobotModel.from_urdf()
+            tree_of(model)
+            tool_positions(model, model.neutral()[None, :])
     finally:
         if timer is not None:
             timer.cancel()

@@ -319,3 +319,25 @@ def test_a_compile_is_announced_on_stderr_that_is_not_a_terminal(monkeypatch, ca
     assert lines[1].startswith("ddrobot: kernels compiled in ")
     simulation.compile_kernels(announce=False)
     assert capsys.readouterr().err == ""
+
+
+def test_the_kernels_every_run_uses_are_announced_when_they_compile(tmp_path, monkeypatch, capsys) -> None:
+    """``compile_kernels(engine="c")``, which the CLI runs before it resolves a scenario: its load
+    counts as a compile here (COMPILE_NOTICE_S = 0) and is announced in one line, then its time;
+    a fresh process with an empty numba cache says so too before ``simulate`` runs."""
+    import os
+    import subprocess
+    import sys
+
+    from ddrobot import simulation
+
+    monkeypatch.setattr(simulation, "COMPILE_NOTICE_S", 0.0)
+    simulation.compile_kernels(engine="c")
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 2 and lines[0].startswith("ddrobot: compiling the kernels every run uses"), lines
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    done = subprocess.run([sys.executable, "-m", "ddrobot.cli", "simulate", "--out", str(tmp_path / "run"),
+                           "--set", "trajectory.duration_s=0.1", "--set", "trajectory.settle_s=0.0"],
+                          capture_output=True, text=True, env=env, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "ddrobot: compiling the kernels every run uses" in done.stderr.splitlines()[0], done.stderr

@@ -150,10 +150,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     overrides = list(args.set or [])
     if args.feedback is not None:
         overrides.append(f"controller.feedback={json.dumps(args.feedback)}")
+    check_folder(args.out)  # before any work, not after it
+    compile_kernels(engine="c")  # resolving the scenario calls numba kernels: a compile is announced
     scenario = sc.load(args.scenario, overrides)
-    check_folder(args.out)  # before the run, not after it
-    engine = choose_engine(scenario["sim"])  # numba's cache filled once, announced: not the run's time
-    compile_kernels(engine="numba" if engine == "numba" else "c")
+    if choose_engine(scenario["sim"]) == "numba":
+        compile_kernels()  # the whole numba loop, announced: not part of the run's wall time
     result = simulate(scenario, progress=not args.json and sys.stderr.isatty())
     with writing(args.out):
         folder = write_result(args.out, result.metrics, result.timeseries, scenario)
@@ -769,20 +770,11 @@ def _signals() -> Iterator[None]:
             signal.signal(sig, handler)
 
 
-SIMULATING = frozenset({"simulate", "export", "reproduce", "analyze", "sweep", "replay", "excite", "identify",
-                        "tune", "throughput"})  # fmt: skip
-"""Commands that resolve a scenario (its reference is checked on the robot by numba kernels)."""
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code."""
     try:
         with _signals():
             args = build_parser().parse_args(argv)
-            if args.command in SIMULATING:  # resolving a scenario already calls numba kernels
-                from ddrobot.simulation import compile_kernels
-
-                compile_kernels(engine="c")  # announced when it compiles, never silent
             return int(args.func(args))
     except InputError as exc:
         print(f"ddrobot: error: {exc}", file=sys.stderr)

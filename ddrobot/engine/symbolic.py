@@ -10,8 +10,8 @@ an expression graph, differentiates it (:func:`plant_jacobians`) and hands it to
 What a sweep or a tuning varies is a runtime input, never a constant of the build: each body's
 inertial parameters (mass, centre of mass, rotational inertia about it: 10 per body), the rotor
 inertias, springs, damping, friction, ripple, load, current-loop lag, gains and the estimators'
-discrete coefficients. What is structural (part of the build's key, :func:`plant_structure`,
-:func:`servo_structure`): the tree's joints and placements, T, gravity, which plant terms are
+discrete coefficients. What is structural (part of the build's key,
+:mod:`ddrobot.engine.parameters`): the tree's joints and placements, T, gravity, which plant terms are
 present, the estimators' state count and the zero pattern of their coefficients.
 
 Units: s, rad, rad/s, N m, kg m² (m, m/s, N, kg on a prismatic axis).
@@ -19,7 +19,6 @@ Units: s, rad, rad/s, N m, kg m² (m, m/s, N, kg on a prismatic axis).
 
 from __future__ import annotations
 
-import hashlib
 import inspect
 import math
 import sys
@@ -35,7 +34,6 @@ from ddrobot.engine.parameters import (
     BODY_PARAMETERS,
     nonzeros,
     plant_structure,
-    servo_structure,
 )
 from ddrobot.kernels import PlantKernel, ServoKernel, Tree
 
@@ -149,10 +147,6 @@ def _solve(m: np.ndarray, b: list) -> list:
     return list(out)
 
 
-def _digest(*parts: Any) -> str:
-    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
-
-
 # ----------------------------------------------------------------------------------------------
 # the plant
 
@@ -162,23 +156,19 @@ class PlantModel:
     """The plant's right-hand side dy/dt = f(t, y, u, p) as a CasADi function.
 
     ``p`` is :func:`plant_parameters` of a :class:`~ddrobot.kernels.PlantKernel` (its ``params``
-    vector, then the link side's and the encoder side's inertial parameters). ``key`` names the
-    structure: plants with the same key share one build.
+    vector, then the link side's and the encoder side's inertial parameters); plants of one
+    :func:`~ddrobot.engine.parameters.plant_structure` share one build.
     """
 
     function: ca.Function
     n: int
     n_states: int
-    n_params: int
-    flexible: bool
-    key: str
 
 
 def plant_model(pk: PlantKernel, n_states: int) -> PlantModel:
     """The symbolic right-hand side of ``pk`` (as :func:`ddrobot.kernels.plant_rhs`, in the same
     order of operations) with ``n_states`` states."""
-    structure = plant_structure(pk, n_states)
-    n, _, (flexible, friction, ripple, load, lag, proximal), _, _ = structure
+    n, _, (flexible, friction, ripple, load, lag, proximal), _, _ = plant_structure(pk, n_states)
     n_link = BODY_PARAMETERS * pk.tree.links.shape[0] + n
     n_rotor = BODY_PARAMETERS * pk.rotor_tree.links.shape[0] + n if proximal else 0
     n_p = len(pk.params) + n_link + n_rotor
@@ -233,7 +223,7 @@ def plant_model(pk: PlantKernel, n_states: int) -> PlantModel:
         if lag:
             dy[n_mech + i] = (u[i] - y[n_mech + i]) / p[k.P_LAG]
     function = ca.Function("ddr_plant_rhs", [t, y, u, p], [ca.vertcat(*dy)], ["t", "y", "u", "p"], ["dy"])
-    return PlantModel(function, n, n_states, n_p, flexible, _digest("plant", structure))
+    return PlantModel(function, n, n_states)
 
 
 def plant_jacobians(model: PlantModel) -> ca.Function:
@@ -263,8 +253,6 @@ class ServoModel:
     n: int
     nx: int
     ny: int
-    n_params: int
-    key: str
 
 
 def _lti(system: np.ndarray, coefficient: Any, buf: list, nx: int) -> list:
@@ -282,7 +270,6 @@ def _lti(system: np.ndarray, coefficient: Any, buf: list, nx: int) -> list:
 def servo_model(sk: ServoKernel) -> ServoModel:
     """The symbolic servo tick of ``sk`` (:func:`ddrobot.kernels.servo_step`, the same order of
     operations)."""
-    structure = servo_structure(sk)
     n = sk.tree.motor.shape[0]
     nx, has_dob = int(sk.ints[k.I_NX]), bool(sk.ints[k.I_DOB])
     est_mask = nonzeros(sk.estimator)
@@ -352,4 +339,4 @@ def servo_model(sk: ServoKernel) -> ServoModel:
         ["theta", "ref", "v_seen", "x_est", "x_dob", "p"],
         names,
     )
-    return ServoModel(function, n, nx, ny, n_p, _digest("servo", structure))
+    return ServoModel(function, n, nx, ny)
